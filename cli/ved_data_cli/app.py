@@ -1,0 +1,186 @@
+"""The `ved-data` command line: parse, call `ved_data.api`, print one summary.
+
+Thin on purpose: no pipeline logic lives here. Errors from ved-data (`VedError`) are caught once,
+in `main`, and printed as one red line naming the file, frame and problem.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator, Optional
+
+import typer
+from rich.console import Console
+from rich.logging import RichHandler
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from ved_data.errors import VedError
+from ved_data.workspace import DEFAULT_WORKSPACE, Workspace
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="Raw human RGB-D demonstrations → embodiment-canonicalized LeRobot datasets.")
+console = Console(stderr=True)
+out = Console()
+logger = logging.getLogger("ved_data.cli")
+
+WorkspaceOpt = typer.Option(DEFAULT_WORKSPACE, "--workspace", "-w", help="Folder for stage artifacts (cache).")
+JobsOpt = typer.Option(1, "--jobs", "-j", help="Episodes processed in parallel processes (0 = number of cores).")
+SetOpt = typer.Option(None, "--set", help="Override a recipe value: section.key=value (repeatable).")
+
+
+@app.callback()
+def _configure(verbose: bool = typer.Option(False, "--verbose", "-v", help="Show debug messages.")) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format="%(message)s",
+        handlers=[RichHandler(console=console, show_path=False, show_time=False)],
+        force=True,
+    )
+    for noisy in ("absl", "matplotlib", "PIL", "urllib3", "httpx", "huggingface_hub", "fsspec"):
+        logging.getLogger(noisy).setLevel(logging.WARNING)
+
+
+def _jobs(jobs: int) -> int:
+    from ved_data.pipeline import default_jobs
+
+    return default_jobs() if jobs <= 0 else jobs
+
+
+@contextmanager
+def _episode_progress(total: int, label: str) -> Iterator:
+    columns = (TextColumn(f"[bold]{label}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("{task.description}"))
+    with Progress(*columns, console=console, transient=True) as progress:
+        task = progress.add_task("", total=total)
+
+        def advance(report) -> None:
+            progress.update(task, advance=1, description=report.episode)
+
+        yield advance
+
+
+def _print_run_summary(report) -> None:
+    ran, skipped = report.executions(), report.skips()
+    from ved_data.stages import STAGE_NAMES
+
+    stages = sorted(set(ran) | set(skipped), key=STAGE_NAMES.index)
+    parts = [f"{s}: {ran.get(s, 0)} ran, {skipped.get(s, 0)} cached" for s in stages]
+    console.print("[dim]" + " · ".join(parts) + "[/dim]")
+    failures = report.failures()
+    if failures:
+        console.print(f"[bold red]{len(failures)} episode(s) failed:[/bold red]")
+        for episode, stage, reason in failures:
+            console.print(f"  [red]{episode}[/red] at {stage}: {reason}")
+
+
+@app.command()
+def ingest(
+    raw: Path = typer.Argument(..., help="Raw root: one folder per episode (see schemas/capture.schema.json)."),
+    task: str = typer.Option(..., "--task", "-t", help="Recipe name in pipelines/ (or a path to a .toml)."),
+    workspace: Path = WorkspaceOpt,
+    jobs: int = JobsOpt,
+    overrides: Optional[list[str]] = SetOpt,
+) -> None:
+    """Validate raw captures and run ingest → hands → masks → frames → actions for every episode."""
+    from ved_data import api
+    from ved_data.capture import discover_episodes
+
+    total = len(discover_episodes(raw))
+    with _episode_progress(total, "ingest") as advance:
+        report = api.ingest(raw, task, workspace, overrides, jobs=_jobs(jobs), on_episode_done=advance)
+    _print_run_summary(report)
+    ok = sum(1 for e in report.episodes if e.failed is None)
+    out.print(f"ingested {ok}/{len(report.episodes)} episode(s) into {workspace}")
+    if ok == 0:
+        raise typer.Exit(1)
+
+
+@app.command()
+def canonicalize(
+    cer: Optional[str] = typer.Option(None, "--cer", help="CER design: gripper | tips | pose | position (default: the recipe's)."),
+    variant: str = typer.Option("mask+cer", "--variant", help="mask+cer | mask | cer | vanilla (the paper's ablation)."),
+    state: str = typer.Option("cer", "--state", help="observation.state: 'cer' (CER pose + width) or 'none'."),
+    with_depth: bool = typer.Option(False, "--with-depth", help="Add the canonical depth as a depth video."),
+    keep_original_views: bool = typer.Option(False, "--keep-original-views", help="Also store the raw RGB view."),
+    output: Optional[Path] = typer.Option(None, "--output", "-o", help="Copy the dataset here (default: inside the workspace)."),
+    repo_id: Optional[str] = typer.Option(None, "--repo-id", help="Dataset repo id (default ved-data/<task>_<variant>_<cer>)."),
+    workspace: Path = WorkspaceOpt,
+    jobs: int = JobsOpt,
+    overrides: Optional[list[str]] = SetOpt,
+) -> None:
+    """Remove the embodiment, add the CER, and export a LeRobot v3 dataset."""
+    from ved_data import api
+    from ved_data.stages.base import RunOptions
+
+    if state not in ("cer", "none"):
+        raise VedError(f"--state must be 'cer' or 'none', got {state!r}")
+    options = RunOptions(
+        cer_design=cer, variant=variant, state=state, with_depth=with_depth,
+        keep_original_views=keep_original_views, output=output, repo_id=repo_id,
+    )
+    total = len(api.discover_episodes(api.load_state(Workspace(workspace)).raw_root))
+    with _episode_progress(total, "canonicalize") as advance:
+        result = api.canonicalize(workspace, options, overrides, jobs=_jobs(jobs), on_episode_done=advance)
+    _print_run_summary(result.report)
+    s = result.summary
+    out.print(f"dataset: {result.dataset_path}")
+    out.print(f"repo_id: {s['repo_id']} · episodes: {s['episodes']} · frames: {s['frames']} · fps: {s['fps']}"
+              + (f" · clouds subsampled to {s['num_points']} points in {s['frames_subsampled']} frame(s)" if s.get("frames_subsampled") else ""))
+
+
+@app.command()
+def status(workspace: Path = WorkspaceOpt) -> None:
+    """Episodes × stages: done, stale (inputs or parameters changed), failed (reason), sizes."""
+    from ved_data import api
+
+    rows = api.status(workspace)
+    table = Table(title=f"ved-data workspace {workspace}")
+    for column in ("episode", "stage", "state", "size", "detail"):
+        table.add_column(column)
+    colours = {"done": "green", "stale": "yellow", "failed": "red", "missing": "dim"}
+    for row in rows:
+        table.add_row(row.episode, row.stage, f"[{colours.get(row.state, '')}]{row.state}[/]", _human_bytes(row.size_bytes), row.detail)
+    out.print(table)
+
+
+@app.command()
+def clean(
+    stage: str = typer.Option(..., "--stage", "-s", help="Stage whose cache to drop (with everything that depends on it)."),
+    workspace: Path = WorkspaceOpt,
+) -> None:
+    """Drop a stage's cached artifacts and those of every stage downstream of it."""
+    from ved_data import api
+
+    removed = api.clean(workspace, stage)
+    out.print(f"removed {len(removed)} artifact folder(s) for stages {', '.join(api.downstream_stages(stage))}")
+
+
+def _human_bytes(size: int) -> str:
+    for unit in ("B", "kB", "MB", "GB"):
+        if size < 1024 or unit == "GB":
+            return f"{size:.0f} {unit}" if unit == "B" else f"{size:.1f} {unit}"
+        size /= 1024
+    return str(size)
+
+
+def main() -> None:
+    """Console-script entry point: the one place errors are turned into a clear message."""
+    try:
+        app(standalone_mode=False)
+    except VedError as error:
+        console.print(f"[bold red]error:[/bold red] {error}")
+        sys.exit(1)
+    except KeyboardInterrupt:
+        console.print("[yellow]interrupted: finished artifacts are kept; re-run to resume[/yellow]")
+        sys.exit(130)
+    except typer.Exit as exit_:
+        sys.exit(exit_.exit_code)
+    except Exception as error:  # click usage errors arrive here in non-standalone mode
+        import click
+
+        if isinstance(error, click.ClickException):
+            error.show()
+            sys.exit(error.exit_code)
+        raise

@@ -1,0 +1,66 @@
+"""Shared fixtures: paths to the real material in ../shared/data and small raw-capture factories."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SHARED_DATA = Path(os.environ.get("VED_DATA_SHARED", REPO_ROOT.parent / "shared" / "data"))
+EXAMPLE_RAW = REPO_ROOT / "examples" / "raw"
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    if not SHARED_DATA.is_dir():
+        pytest.fail(f"the real test material is expected at {SHARED_DATA} (set VED_DATA_SHARED)")
+    return SHARED_DATA
+
+
+def write_raw_episode(
+    folder: Path,
+    n_frames: int = 3,
+    width: int = 64,
+    height: int = 48,
+    fps: float = 10.0,
+    seed: int = 0,
+    timestamps: list[float] | None = None,
+    **meta_overrides,
+) -> Path:
+    """A small, valid raw episode (random texture over a plane at ~0.6 m), no hand in it."""
+    rng = np.random.default_rng(seed)
+    (folder / "color").mkdir(parents=True, exist_ok=True)
+    (folder / "depth").mkdir(parents=True, exist_ok=True)
+    for i in range(n_frames):
+        color = rng.integers(0, 255, size=(height, width, 3), dtype=np.uint8)
+        depth = (600 + rng.integers(0, 5, size=(height, width))).astype(np.uint16)
+        cv2.imwrite(str(folder / "color" / f"{i:06d}.png"), color)
+        cv2.imwrite(str(folder / "depth" / f"{i:06d}.png"), depth)
+    meta = {
+        "schema_version": 1,
+        "camera": {"width": width, "height": height, "fx": 60.0, "fy": 60.0, "cx": width / 2 - 0.5, "cy": height / 2 - 0.5},
+        "depth_scale": 0.001,
+        "depth_registered_to_color": True,
+        "fps": fps,
+        "timestamps": timestamps if timestamps is not None else [i / fps for i in range(n_frames)],
+    }
+    for key, value in meta_overrides.items():
+        meta[key] = value
+    (folder / "capture.json").write_text(json.dumps(meta))
+    return folder
+
+
+def tree_fingerprint(root: Path) -> dict[str, tuple[int, int, str]]:
+    """(size, mtime_ns, sha256) of every file under root: proves raw data is never written."""
+    out = {}
+    for path in sorted(root.rglob("*")):
+        if path.is_file():
+            stat = path.stat()
+            out[str(path.relative_to(root))] = (stat.st_size, stat.st_mtime_ns, hashlib.sha256(path.read_bytes()).hexdigest())
+    return out

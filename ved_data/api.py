@@ -1,0 +1,232 @@
+"""What each `ved-data` command does, as plain functions (the CLI only parses and calls these).
+
+`ingest` remembers the raw root and the recipe in the workspace, so `canonicalize` and `status`
+need only `--workspace`. Both run the cached stage chain: stages whose inputs and parameters are
+unchanged are skipped, so re-running a command costs only the validation of its cache keys.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from ved_data import __version__
+from ved_data.capture import discover_episodes
+from ved_data.errors import VedError
+from ved_data.pipeline import CANONICAL_STAGES, INGEST_STAGES, EpisodeReport, RunReport, run_episodes, run_stage
+from ved_data.recipe import Recipe, load_recipe, recipe_from_dict
+from ved_data.stages import STAGES, stage_by_name
+from ved_data.stages.base import RunOptions
+from ved_data.workspace import Workspace, read_json, read_manifest, write_json_atomic
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class WorkspaceState:
+    """`workspace.json`: what `ingest` was run on, so later commands need only the workspace."""
+
+    raw_root: Path
+    recipe: Recipe
+    ved_data_version: str = __version__
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "raw_root": str(self.raw_root),
+            "recipe": self.recipe.model_dump(mode="json"),
+            "ved_data_version": self.ved_data_version,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "WorkspaceState":
+        return cls(
+            raw_root=Path(data["raw_root"]),
+            recipe=recipe_from_dict(data["recipe"], source="workspace.json"),
+            ved_data_version=data.get("ved_data_version", "unknown"),
+        )
+
+
+def load_state(ws: Workspace) -> WorkspaceState:
+    if not ws.state_file.is_file():
+        raise VedError(f"{ws.root}: not a ved-data workspace yet; run `ved-data ingest RAW --task TASK` first")
+    return WorkspaceState.from_dict(read_json(ws.state_file))
+
+
+def apply_overrides(recipe: Recipe, overrides: list[str] | None) -> Recipe:
+    """Apply `section.key=value` overrides (value parsed as TOML, e.g. `cloud.voxel_size=0.01`)."""
+    if not overrides:
+        return recipe
+    import tomllib
+
+    data = recipe.model_dump(mode="json")
+    for item in overrides:
+        if "=" not in item or "." not in item.split("=", 1)[0]:
+            raise VedError(f"override {item!r} must look like section.key=value (e.g. cloud.voxel_size=0.01)")
+        dotted, raw_value = item.split("=", 1)
+        section, key = dotted.split(".", 1)
+        try:
+            value = tomllib.loads(f"v = {raw_value}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw_value
+        data.setdefault(section, {})[key] = value
+    return recipe_from_dict(data, source="--set overrides")
+
+
+def ingest(
+    raw_root: Path,
+    task: str,
+    workspace: Path,
+    overrides: list[str] | None = None,
+    jobs: int = 1,
+    on_episode_done: Callable[[EpisodeReport], None] | None = None,
+) -> RunReport:
+    """Run ingest → hands → masks → frames → actions for every episode under `raw_root`."""
+    ws = Workspace(Path(workspace))
+    recipe = apply_overrides(load_recipe(task), overrides)
+    folders = discover_episodes(Path(raw_root))
+    ws.root.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(ws.state_file, WorkspaceState(Path(raw_root).resolve(), recipe).to_dict())
+    logger.info("ingest: %d episode(s) from %s, task %s", len(folders), raw_root, recipe.task.name)
+    return run_episodes(ws, folders, INGEST_STAGES, recipe, RunOptions(), jobs=jobs, on_episode_done=on_episode_done)
+
+
+@dataclass
+class CanonicalizeResult:
+    report: RunReport
+    dataset_path: Path | None
+    summary: dict[str, Any]
+
+
+def canonicalize(
+    workspace: Path,
+    options: RunOptions,
+    overrides: list[str] | None = None,
+    jobs: int = 1,
+    on_episode_done: Callable[[EpisodeReport], None] | None = None,
+) -> CanonicalizeResult:
+    """Run canonical (and anything stale before it) per episode, then export one LeRobot dataset."""
+    ws = Workspace(Path(workspace))
+    state = load_state(ws)
+    recipe = apply_overrides(state.recipe, overrides)
+    folders = discover_episodes(state.raw_root)
+    report = run_episodes(ws, folders, CANONICAL_STAGES, recipe, options, jobs=jobs, on_episode_done=on_episode_done)
+    done = [e.episode for e in report.episodes if e.failed is None and any(o.stage == "canonical" for o in e.outcomes)]
+    if not done:
+        raise VedError("no episode made it through canonicalization; see `ved-data status` for the reasons")
+    export = stage_by_name("export")
+    dataset_name = options.dataset_name or f"{recipe.task.name}_{options.variant.replace('+', '_')}_{options.cer_design or recipe.cer.design}"
+    upstream = {}
+    for episode in done:
+        for stage in ("ingest", "actions", "canonical"):
+            path = ws.stage_dir(episode, stage)
+            upstream[f"{episode}/{stage}"] = (path, (read_manifest(path) or {}).get("key", ""))
+    outcome = run_stage(
+        export, ws, ws.dataset_stage_dir(dataset_name, "export"), recipe, options, upstream, None, None
+    )
+    export_report = EpisodeReport(f"dataset:{dataset_name}", [outcome])
+    report.episodes.append(export_report)
+    if outcome.status == "failed":
+        raise VedError(f"export failed: {outcome.reason}")
+    from ved_data.stages.export import dataset_summary  # local: export pulls in lerobot
+
+    summary = dataset_summary(ws.dataset_stage_dir(dataset_name, "export"))
+    dataset_path = Path(summary["path"])
+    if options.output is not None:
+        dataset_path = _publish(dataset_path, Path(options.output))
+        summary["path"] = str(dataset_path)
+    return CanonicalizeResult(report, dataset_path, summary)
+
+
+def _publish(dataset_path: Path, output: Path) -> Path:
+    """Copy the cached dataset to `--output` (the cache stays the source of truth)."""
+    import shutil
+
+    from ved_data.workspace import atomic_artifact
+
+    output = output.resolve()
+    with atomic_artifact(output) as tmp:
+        shutil.copytree(dataset_path, tmp, dirs_exist_ok=True)
+    return output
+
+
+@dataclass
+class StatusRow:
+    episode: str
+    stage: str
+    state: str  # done | stale | failed | missing
+    detail: str
+    size_bytes: int
+
+
+def status(workspace: Path) -> list[StatusRow]:
+    """Episodes × stages: done, stale (inputs or parameters changed), failed (reason), missing."""
+    from ved_data.capture import open_episode
+    from ved_data.workspace import folder_size
+
+    ws = Workspace(Path(workspace))
+    state = load_state(ws)
+    rows: list[StatusRow] = []
+    try:
+        folders = discover_episodes(state.raw_root)
+    except VedError:
+        folders = [state.raw_root / name for name in ws.episode_names()]
+    options = RunOptions()
+    for folder in folders:
+        name = folder.name
+        try:
+            episode = open_episode(folder)
+        except VedError as error:
+            episode = None
+            open_error = str(error)
+        keys: dict[str, str] = {}
+        for stage in (s for s in STAGES if s.per_episode):
+            artifact = ws.stage_dir(name, stage.name)
+            manifest = read_manifest(artifact)
+            failure = ws.failure_file(name, stage.name)
+            if failure.is_file():
+                rows.append(StatusRow(name, stage.name, "failed", read_json(failure).get("reason", ""), 0))
+                break
+            if episode is None:
+                rows.append(StatusRow(name, stage.name, "failed", open_error, 0))
+                break
+            if manifest is None:
+                rows.append(StatusRow(name, stage.name, "missing", "", 0))
+                continue
+            stage_options = RunOptions(**manifest.get("options", {})) if manifest.get("options") else options
+            expected = stage.cache_key(state.recipe, stage_options, {d: keys.get(d, "") for d in stage.depends_on}, episode)
+            counters = manifest.get("counters", {})
+            detail = ", ".join(f"{k}={v}" for k, v in sorted(counters.items()))
+            rows.append(
+                StatusRow(name, stage.name, "done" if expected == manifest.get("key") else "stale", detail, folder_size(artifact))
+            )
+            keys[stage.name] = manifest.get("key", "")
+    return rows
+
+
+def downstream_stages(stage: str) -> list[str]:
+    from ved_data.stages import downstream_of
+
+    return downstream_of(stage)
+
+
+def clean(workspace: Path, stage: str) -> list[Path]:
+    """Remove `stage`'s artifacts (all episodes) and those of every stage that depends on it."""
+    import shutil
+
+    ws = Workspace(Path(workspace))
+    removed: list[Path] = []
+    for name in downstream_stages(stage):
+        if name == "export":
+            targets = list((ws.root / "datasets").glob("*/export")) if (ws.root / "datasets").is_dir() else []
+        else:
+            targets = [ws.stage_dir(ep, name) for ep in ws.episode_names()]
+            targets += [ws.failure_file(ep, name) for ep in ws.episode_names()]
+        for target in targets:
+            if target.is_dir():
+                shutil.rmtree(target)
+                removed.append(target)
+            elif target.is_file():
+                target.unlink()
+    return removed

@@ -1,0 +1,293 @@
+"""The raw capture contract: what a recorded episode must look like, and its validation.
+
+A raw root holds one folder per episode::
+
+    raw/
+      episode_000/
+        capture.json          # CaptureMeta below (schemas/capture.schema.json)
+        color/000000.png      # 8-bit RGB, .png or .jpg
+        depth/000000.png      # uint16, registered to colour, `depth_scale` metres per unit
+
+Raw data is only ever read. Validation collects what is wrong and raises one `CaptureError`
+naming the file, the frame and the problem, so that the pipeline can stop that episode, go on
+with the others and list the failure at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Literal
+
+import cv2
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from ved_data.errors import CaptureError
+from ved_data.geometry.camera import CameraIntrinsics
+
+logger = logging.getLogger(__name__)
+
+CAPTURE_FILE = "capture.json"
+COLOR_DIR = "color"
+DEPTH_DIR = "depth"
+COLOR_SUFFIXES = (".png", ".jpg", ".jpeg")
+DEPTH_SUFFIXES = (".png",)
+CAPTURE_SCHEMA_VERSION = 1
+
+
+class Distortion(BaseModel):
+    """Lens distortion of the colour camera, OpenCV's model and coefficient order."""
+
+    model_config = ConfigDict(extra="forbid")
+    model: Literal["opencv"] = "opencv"
+    coeffs: list[float] = Field(min_length=4, max_length=14, description="k1, k2, p1, p2[, k3, ...]")
+
+
+class CameraModel(BaseModel):
+    """Pinhole intrinsics of the colour camera (depth is registered to it)."""
+
+    model_config = ConfigDict(extra="forbid")
+    width: int = Field(gt=0, description="image width in pixels")
+    height: int = Field(gt=0, description="image height in pixels")
+    fx: float = Field(gt=0, description="focal length x, pixels")
+    fy: float = Field(gt=0, description="focal length y, pixels")
+    cx: float = Field(description="principal point x, pixels")
+    cy: float = Field(description="principal point y, pixels")
+    distortion: Distortion | None = None
+
+    @model_validator(mode="after")
+    def _principal_point_inside(self) -> "CameraModel":
+        if not (0 <= self.cx < self.width and 0 <= self.cy < self.height):
+            raise ValueError(
+                f"principal point ({self.cx}, {self.cy}) lies outside the {self.width}x{self.height} image"
+            )
+        return self
+
+    def intrinsics(self) -> CameraIntrinsics:
+        return CameraIntrinsics(
+            width=self.width,
+            height=self.height,
+            fx=self.fx,
+            fy=self.fy,
+            cx=self.cx,
+            cy=self.cy,
+            distortion=tuple(self.distortion.coeffs) if self.distortion else None,
+        )
+
+
+class CaptureMeta(BaseModel):
+    """`capture.json`: how one episode was recorded."""
+
+    model_config = ConfigDict(extra="allow")
+    schema_version: int = CAPTURE_SCHEMA_VERSION
+    camera: CameraModel
+    depth_scale: float = Field(gt=0, description="metres per depth unit (0.001 for millimetres)")
+    depth_registered_to_color: Literal[True] = Field(
+        description="depth must be registered to the colour camera (pixel-aligned)"
+    )
+    fps: float = Field(gt=0, description="frames per second of the capture")
+    T_base_camera: list[list[float]] | None = Field(
+        default=None, description="optional 4x4 camera-to-robot-base extrinsics (maps camera points to base)"
+    )
+    timestamps: list[float] | None = Field(default=None, description="optional per-frame timestamps, seconds")
+
+    @field_validator("T_base_camera")
+    @classmethod
+    def _check_extrinsics(cls, value: list[list[float]] | None) -> list[list[float]] | None:
+        if value is None:
+            return value
+        matrix = np.asarray(value, dtype=np.float64)
+        if matrix.shape != (4, 4):
+            raise ValueError(f"T_base_camera must be 4x4, got shape {matrix.shape}")
+        rotation = matrix[:3, :3]
+        if not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-4) or np.linalg.det(rotation) < 0:
+            raise ValueError("T_base_camera's rotation block is not a proper rotation")
+        if not np.allclose(matrix[3], [0, 0, 0, 1]):
+            raise ValueError("T_base_camera's last row must be [0, 0, 0, 1]")
+        return value
+
+
+@dataclass(frozen=True)
+class RawEpisode:
+    """A validated raw episode: its metadata and the paths of its frames, in order."""
+
+    name: str
+    folder: Path
+    meta: CaptureMeta
+    color_paths: tuple[Path, ...]
+    depth_paths: tuple[Path, ...]
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.color_paths)
+
+    @cached_property
+    def timestamps(self) -> np.ndarray:
+        """(T,) seconds: the capture's own timestamps, else frame_index / fps."""
+        if self.meta.timestamps is not None:
+            return np.asarray(self.meta.timestamps, dtype=np.float64)
+        return np.arange(self.num_frames, dtype=np.float64) / self.meta.fps
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        return self.meta.camera.intrinsics()
+
+    def read_color(self, index: int) -> np.ndarray:
+        """(H, W, 3) uint8 RGB of frame `index`."""
+        return read_color(self.color_paths[index], index)
+
+    def read_depth_m(self, index: int) -> np.ndarray:
+        """(H, W) float32 depth in metres of frame `index` (0 = no reading)."""
+        return read_depth_raw(self.depth_paths[index], index).astype(np.float32) * np.float32(
+            self.meta.depth_scale
+        )
+
+
+def read_color(path: Path, frame: int | None = None) -> np.ndarray:
+    """Read an 8-bit colour frame as RGB; a clear `CaptureError` if it cannot be read."""
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise CaptureError("colour image cannot be read (missing or corrupt file)", path=path, frame=frame)
+    if image.dtype != np.uint8:
+        raise CaptureError(f"colour image must be 8-bit, got {image.dtype}", path=path, frame=frame)
+    if image.ndim == 2:
+        image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    elif image.shape[2] == 4:
+        image = cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def read_depth_raw(path: Path, frame: int | None = None) -> np.ndarray:
+    """Read a depth frame as its raw uint16 values; a clear `CaptureError` otherwise."""
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise CaptureError("depth image cannot be read (missing or corrupt file)", path=path, frame=frame)
+    if image.dtype != np.uint16 or image.ndim != 2:
+        channels = 1 if image.ndim == 2 else image.shape[2]
+        raise CaptureError(
+            f"depth must be single-channel uint16, got {image.dtype} with {channels} channel(s)",
+            path=path,
+            frame=frame,
+        )
+    return image
+
+
+def load_capture_meta(folder: Path) -> CaptureMeta:
+    """Parse and validate `capture.json`, turning every schema problem into one message."""
+    path = folder / CAPTURE_FILE
+    if not path.is_file():
+        raise CaptureError(f"no {CAPTURE_FILE} in the episode folder", path=folder)
+    try:
+        raw = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise CaptureError(f"not valid JSON ({error})", path=path) from error
+    try:
+        return CaptureMeta.model_validate(raw)
+    except ValidationError as error:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in issue['loc']) or '(root)'}: {issue['msg']}" for issue in error.errors()
+        )
+        raise CaptureError(f"invalid capture metadata: {problems}", path=path) from error
+
+
+def _frame_files(folder: Path, suffixes: tuple[str, ...]) -> dict[int, Path]:
+    files: dict[int, Path] = {}
+    if not folder.is_dir():
+        return files
+    for path in folder.iterdir():
+        if path.suffix.lower() in suffixes and path.stem.isdigit():
+            files[int(path.stem)] = path
+    return files
+
+
+def _index_frames(folder: Path) -> tuple[tuple[Path, ...], tuple[Path, ...]]:
+    """Pair colour and depth files by frame number and require a gap-free sequence from 0."""
+    colors = _frame_files(folder / COLOR_DIR, COLOR_SUFFIXES)
+    depths = _frame_files(folder / DEPTH_DIR, DEPTH_SUFFIXES)
+    if not colors and not depths:
+        raise CaptureError("empty episode: no frames in color/ or depth/", path=folder)
+    count = max(max(colors, default=-1), max(depths, default=-1)) + 1
+    for index in range(count):
+        if index not in colors:
+            raise CaptureError("colour frame is missing", path=folder / COLOR_DIR / f"{index:06d}.png", frame=index)
+        if index not in depths:
+            raise CaptureError("depth frame is missing", path=folder / DEPTH_DIR / f"{index:06d}.png", frame=index)
+    return tuple(colors[i] for i in range(count)), tuple(depths[i] for i in range(count))
+
+
+def _check_timestamps(meta: CaptureMeta, count: int, path: Path) -> None:
+    if meta.timestamps is None:
+        return
+    stamps = np.asarray(meta.timestamps, dtype=np.float64)
+    if stamps.shape[0] != count:
+        raise CaptureError(f"{stamps.shape[0]} timestamps for {count} frames", path=path)
+    steps = np.diff(stamps)
+    if np.any(steps <= 0):
+        bad = int(np.argmax(steps <= 0)) + 1
+        raise CaptureError(
+            f"timestamps are not strictly increasing ({stamps[bad]:.6f} s after {stamps[bad - 1]:.6f} s)",
+            path=path,
+            frame=bad,
+        )
+
+
+def open_episode(folder: Path) -> RawEpisode:
+    """Validate the episode's metadata and frame index (cheap: no pixels are decoded).
+
+    Per-frame checks (readability, sizes, dtypes) happen in `validate_frames`, which the ingest
+    stage runs once and caches.
+    """
+    folder = Path(folder)
+    meta = load_capture_meta(folder)
+    color_paths, depth_paths = _index_frames(folder)
+    _check_timestamps(meta, len(color_paths), folder / CAPTURE_FILE)
+    return RawEpisode(folder.name, folder, meta, color_paths, depth_paths)
+
+
+def validate_frames(episode: RawEpisode) -> None:
+    """Decode every frame once and check it against the metadata (size, dtype, readability)."""
+    expected = (episode.meta.camera.height, episode.meta.camera.width)
+    for index in range(episode.num_frames):
+        color = episode.read_color(index)
+        depth = read_depth_raw(episode.depth_paths[index], index)
+        if color.shape[:2] != expected:
+            raise CaptureError(
+                f"colour is {color.shape[1]}x{color.shape[0]} but capture.json says "
+                f"{expected[1]}x{expected[0]}",
+                path=episode.color_paths[index],
+                frame=index,
+            )
+        if depth.shape != color.shape[:2]:
+            raise CaptureError(
+                f"depth is {depth.shape[1]}x{depth.shape[0]} but colour is {color.shape[1]}x{color.shape[0]}",
+                path=episode.depth_paths[index],
+                frame=index,
+            )
+
+
+def discover_episodes(raw_root: Path) -> list[Path]:
+    """Episode folders under a raw root: every sub-folder holding a `capture.json`, sorted by name.
+
+    A root that is itself an episode (has a `capture.json`) is treated as a one-episode root.
+    """
+    raw_root = Path(raw_root)
+    if not raw_root.is_dir():
+        raise CaptureError("raw root is not a folder", path=raw_root)
+    if (raw_root / CAPTURE_FILE).is_file():
+        return [raw_root]
+    folders = sorted(p for p in raw_root.iterdir() if p.is_dir() and (p / CAPTURE_FILE).is_file())
+    if not folders:
+        raise CaptureError(f"no episode folders (sub-folders with a {CAPTURE_FILE}) found", path=raw_root)
+    return folders
+
+
+def capture_json_schema() -> dict:
+    """The JSON schema of `capture.json`, generated from the model (kept in `schemas/`)."""
+    schema = CaptureMeta.model_json_schema()
+    schema["$id"] = "https://github.com/ved-data/ved-data/schemas/capture.schema.json"
+    schema["title"] = "ved-data raw capture (capture.json)"
+    return schema

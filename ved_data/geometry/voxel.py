@@ -1,0 +1,217 @@
+"""Voxel-grid downsampling on a grid anchored at a fixed origin.
+
+The policy sees clouds voxelized at 5 mm (paper, appendix). The grid is anchored at a *fixed*
+origin — by default the min corner of the workspace crop — and not at each cloud's own minimum
+(Open3D's `voxel_down_sample` anchors at `min_bound - voxel/2` of the cloud it is given), so
+that a static surface falls into the same voxels in every frame of an episode and a CER placed
+later lines up with the scene's grid. Each occupied voxel becomes one point: the mean position
+and the mean colour of the points inside it, which is what Open3D returns as well.
+
+Implementation: integer voxel keys → one linear key per point → one argsort → a voxel id per
+point → `np.bincount` sums per voxel (several times faster than `np.unique` or a 2-D `reduceat`).
+Output rows are sorted by voxel key (x index major, then y, then z), so results are
+deterministic and comparable across runs.
+
+The workspace box lives here too because it is both the crop and the grid's anchor.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from ved_data.errors import VedError
+
+logger = logging.getLogger(__name__)
+
+# The method paper's preprocessing (appendix "Implementation Details"): 5 mm voxels and the crop
+# [-0.5, 0.5] x [-0.6, 0.4] x [0.3, 1.3] m in the camera frame.
+PAPER_VOXEL_SIZE_M = 0.005
+PAPER_WORKSPACE_MIN_M = (-0.5, -0.6, 0.3)
+PAPER_WORKSPACE_MAX_M = (0.5, 0.4, 1.3)
+# Linear keys fit in int32 (faster sort) while the occupied key box has fewer cells than this.
+_INT32_KEY_LIMIT = 2**31 - 1
+
+
+class PointCloudError(VedError, ValueError):
+    """A point array, a voxel size or a workspace box has the wrong shape or value."""
+
+
+@dataclass(frozen=True)
+class WorkspaceBox:
+    """Axis-aligned box in the camera frame, metres: the crop, and the voxel grid's anchor (`min`).
+
+    Bounds are inclusive on both sides, as in Open3D's `AxisAlignedBoundingBox.crop`.
+    """
+
+    min: tuple[float, float, float] = PAPER_WORKSPACE_MIN_M
+    max: tuple[float, float, float] = PAPER_WORKSPACE_MAX_M
+
+    def __post_init__(self) -> None:
+        lo = tuple(float(c) for c in self.min)
+        hi = tuple(float(c) for c in self.max)
+        if len(lo) != 3 or len(hi) != 3:
+            raise PointCloudError(f"workspace min and max must have 3 values, got {self.min} and {self.max}")
+        if not all(a < b for a, b in zip(lo, hi)):
+            raise PointCloudError(f"workspace min {lo} must be below max {hi} on every axis")
+        object.__setattr__(self, "min", lo)
+        object.__setattr__(self, "max", hi)
+
+    @property
+    def min_array(self) -> np.ndarray:
+        """(3,) float64 min corner."""
+        return np.asarray(self.min, dtype=np.float64)
+
+    @property
+    def max_array(self) -> np.ndarray:
+        """(3,) float64 max corner."""
+        return np.asarray(self.max, dtype=np.float64)
+
+    def contains(self, xyz: np.ndarray) -> np.ndarray:
+        """(N,) bool: which of the (N, 3) points lie inside the box (bounds included)."""
+        xyz = check_points(xyz, "xyz")
+        lo, hi = self.min_array, self.max_array
+        return np.all((xyz >= lo) & (xyz <= hi), axis=1)
+
+
+PAPER_WORKSPACE = WorkspaceBox()
+
+
+def check_points(xyz: np.ndarray, name: str) -> np.ndarray:
+    """Return `xyz` as an array after checking that it is (N, 3); raise `PointCloudError` if not."""
+    xyz = np.asarray(xyz)
+    if xyz.ndim != 2 or xyz.shape[1] != 3:
+        raise PointCloudError(f"{name} must be (N, 3), got shape {xyz.shape}")
+    return xyz
+
+
+def voxel_keys(xyz: np.ndarray, voxel_size: float, origin: np.ndarray) -> np.ndarray:
+    """(N, 3) int64 voxel index of each of the (N, 3) points on the grid anchored at `origin`.
+
+    Voxel (i, j, k) covers [origin + (i, j, k) * voxel, origin + (i+1, j+1, k+1) * voxel).
+    Computed in float64 as floor((p - origin) / voxel), the same arithmetic as Open3D.
+    """
+    xyz = check_points(xyz, "xyz")
+    origin = np.asarray(origin, dtype=np.float64)
+    return np.floor((xyz.astype(np.float64, copy=False) - origin) / voxel_size).astype(np.int64)
+
+
+def _check_voxel_args(voxel_size: float, origin: np.ndarray | tuple[float, float, float]) -> np.ndarray:
+    if not (np.isfinite(voxel_size) and voxel_size > 0):
+        raise PointCloudError(f"voxel_size must be a positive number of metres, got {voxel_size}")
+    origin_array = np.asarray(origin, dtype=np.float64)
+    if origin_array.shape != (3,):
+        raise PointCloudError(f"origin must be (3,), got shape {origin_array.shape}")
+    return origin_array
+
+
+def _voxel_group_ids(
+    x: np.ndarray, y: np.ndarray, z: np.ndarray, voxel_size: float, origin: np.ndarray
+) -> tuple[np.ndarray, int]:
+    """(N,) id of each point's voxel, ids numbered 0..M-1 in sorted voxel-key order; and M.
+
+    One linear key per point (x index major) over the occupied key box, one argsort, then a
+    cumulative count of key changes scattered back to the points. Coordinates are handled as
+    separate 1-D arrays: contiguous passes are several times faster than (N, 3) axis reductions.
+    """
+    index = [np.floor((c - o) / voxel_size) for c, o in zip((x, y, z), origin)]
+    lows = [float(i.min()) for i in index]
+    dims = [int(i.max() - low) + 1 for i, low in zip(index, lows)]
+    # float64 holds these integers exactly (< 2**53), so the key is built without int casts.
+    linear = ((index[0] - lows[0]) * dims[1] + (index[1] - lows[1])) * dims[2] + (index[2] - lows[2])
+    n_cells = dims[0] * dims[1] * dims[2]
+    linear = linear.astype(np.int32 if n_cells <= _INT32_KEY_LIMIT else np.int64)
+    order = np.argsort(linear)
+    sorted_linear = linear[order]
+    group_sorted = np.zeros(len(linear), dtype=np.intp)
+    np.cumsum(sorted_linear[1:] != sorted_linear[:-1], out=group_sorted[1:])
+    group = np.empty_like(group_sorted)
+    group[order] = group_sorted
+    return group, int(group_sorted[-1]) + 1
+
+
+def voxel_average_columns(
+    x: np.ndarray,
+    y: np.ndarray,
+    z: np.ndarray,
+    features: tuple[np.ndarray, ...],
+    voxel_size: float,
+    origin: np.ndarray | tuple[float, float, float],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Core of the voxel grid, on per-coordinate columns (the fast layout for the RGB-D path).
+
+    Args:
+        x, y, z: (N,) coordinates, metres (any float dtype; keys and means use float64).
+        features: F arrays of shape (N,) (e.g. r, g, b) averaged per voxel like the position.
+        voxel_size: voxel edge, metres.
+        origin: (3,) grid anchor, metres.
+
+    Returns:
+        xyz: (M, 3) float64 mean position per occupied voxel, sorted by voxel key.
+        features: (M, F) float64 mean of each feature per voxel, same order.
+    """
+    origin_array = _check_voxel_args(voxel_size, origin)
+    n = len(x)
+    if not (len(y) == n and len(z) == n and all(len(f) == n for f in features)):
+        raise PointCloudError("x, y, z and every feature column must have the same length")
+    if n == 0:
+        return np.zeros((0, 3)), np.zeros((0, len(features)))
+    group, n_groups = _voxel_group_ids(x, y, z, voxel_size, origin_array)
+    counts = np.bincount(group, minlength=n_groups).astype(np.float64)
+
+    def mean(column: np.ndarray) -> np.ndarray:
+        return np.bincount(group, weights=column, minlength=n_groups) / counts
+
+    xyz = np.stack([mean(x), mean(y), mean(z)], axis=1)
+    averaged = np.stack([mean(f) for f in features], axis=1) if features else np.zeros((n_groups, 0))
+    return xyz, averaged
+
+
+def voxel_downsample(
+    xyz: np.ndarray,
+    rgb: np.ndarray,
+    voxel_size: float = PAPER_VOXEL_SIZE_M,
+    origin: np.ndarray | tuple[float, float, float] = PAPER_WORKSPACE_MIN_M,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Average points and colours per voxel of the grid anchored at `origin`.
+
+    Args:
+        xyz: (N, 3) points, metres (float32 or float64).
+        rgb: (N, 3) colours in [0, 1].
+        voxel_size: voxel edge, metres (paper: 5 mm).
+        origin: (3,) grid anchor, metres; default the paper workspace's min corner. Pass the
+            min corner of the workspace you cropped with.
+
+    Returns:
+        xyz: (M, 3) float32 mean position per occupied voxel.
+        rgb: (M, 3) float32 mean colour per occupied voxel.
+        Rows are sorted by voxel key (x index, then y, then z). Means are accumulated in float64.
+
+    Example:
+        >>> xyz = np.array([[0.001, 0, 0], [0.003, 0, 0], [0.011, 0, 0]])
+        >>> voxel_downsample(xyz, np.ones((3, 3)), 0.01, (0, 0, 0))[0][:, 0]
+        array([0.002, 0.011], dtype=float32)
+    """
+    xyz = check_points(xyz, "xyz")
+    rgb = check_points(rgb, "rgb")
+    if rgb.shape[0] != xyz.shape[0]:
+        raise PointCloudError(f"xyz and rgb must have the same length, got {xyz.shape[0]} and {rgb.shape[0]}")
+    means_xyz, means_rgb = voxel_average_columns(
+        xyz[:, 0], xyz[:, 1], xyz[:, 2], (rgb[:, 0], rgb[:, 1], rgb[:, 2]), voxel_size, origin
+    )
+    return means_xyz.astype(np.float32), means_rgb.astype(np.float32)
+
+
+def voxel_downsample_xyz(
+    xyz: np.ndarray,
+    voxel_size: float = PAPER_VOXEL_SIZE_M,
+    origin: np.ndarray | tuple[float, float, float] = PAPER_WORKSPACE_MIN_M,
+) -> np.ndarray:
+    """Positions-only `voxel_downsample`: (N, 3) points → (M, 3) float64 mean per voxel, key-sorted.
+
+    Kept in float64 because templates (e.g. the CER) are built from it and transformed later.
+    """
+    xyz = check_points(xyz, "xyz")
+    return voxel_average_columns(xyz[:, 0], xyz[:, 1], xyz[:, 2], (), voxel_size, origin)[0]

@@ -1,0 +1,231 @@
+"""Running stages over episodes: cache keys, skip/run decisions, failures, parallel episodes.
+
+The runner is separate from the stages (as datatrove separates executors from steps): the same
+`run_episode` serves the in-process loop and the process pool behind `--jobs`. For each episode it
+walks the stages in order; a stage whose completed artifact has the current key is skipped, any
+other is run into a temporary folder and swapped in. A `VedError` stops that episode only; it is
+recorded beside the artifacts (and shown by `ved-data status`) and the run goes on.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import time
+from collections import Counter
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Iterable, Sequence
+
+from ved_data.capture import RawEpisode, open_episode
+from ved_data.errors import VedError
+from ved_data.recipe import Recipe
+from ved_data.stages import STAGES, stage_by_name
+from ved_data.stages.base import RunOptions, Stage, StageContext
+from ved_data.workspace import (
+    Workspace,
+    atomic_artifact,
+    read_json,
+    read_manifest,
+    remove_leftovers,
+    write_json_atomic,
+)
+
+logger = logging.getLogger(__name__)
+
+INGEST_STAGES = ("ingest", "hands", "masks", "frames", "actions")
+CANONICAL_STAGES = ("canonical",)
+
+
+@dataclass
+class StageOutcome:
+    stage: str
+    status: str  # "ran" | "skipped" | "failed" | "blocked"
+    key: str | None = None
+    seconds: float = 0.0
+    reason: str | None = None
+    counters: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass
+class EpisodeReport:
+    episode: str
+    outcomes: list[StageOutcome] = field(default_factory=list)
+
+    @property
+    def failed(self) -> StageOutcome | None:
+        return next((o for o in self.outcomes if o.status == "failed"), None)
+
+
+@dataclass
+class RunReport:
+    """What one command did: per episode and stage, ran / skipped / failed."""
+
+    episodes: list[EpisodeReport] = field(default_factory=list)
+
+    def executions(self) -> Counter:
+        """How many times each stage actually ran (the measure tests use, not wall time)."""
+        return Counter(o.stage for e in self.episodes for o in e.outcomes if o.status == "ran")
+
+    def skips(self) -> Counter:
+        return Counter(o.stage for e in self.episodes for o in e.outcomes if o.status == "skipped")
+
+    def failures(self) -> list[tuple[str, str, str]]:
+        return [(e.episode, f.stage, f.reason or "") for e in self.episodes if (f := e.failed) is not None]
+
+    def merge(self, other: "RunReport") -> "RunReport":
+        self.episodes.extend(other.episodes)
+        return self
+
+
+def _record_failure(ws: Workspace, episode: str, stage: Stage, key: str, reason: str) -> None:
+    write_json_atomic(ws.failure_file(episode, stage.name), {"stage": stage.name, "key": key, "reason": reason})
+
+
+def _clear_failure(ws: Workspace, episode: str, stage: Stage) -> None:
+    ws.failure_file(episode, stage.name).unlink(missing_ok=True)
+
+
+def run_stage(
+    stage: Stage,
+    ws: Workspace,
+    artifact_dir: Path,
+    recipe: Recipe,
+    options: RunOptions,
+    upstream: dict[str, tuple[Path, str]],
+    episode: RawEpisode | None,
+    failure_owner: str | None,
+) -> StageOutcome:
+    """Run one stage if its cache key changed; record success in its manifest or failure beside it."""
+    key = stage.cache_key(recipe, options, {name: k for name, (_, k) in upstream.items()}, episode)
+    manifest = read_manifest(artifact_dir)
+    if manifest is not None and manifest.get("key") == key:
+        return StageOutcome(stage.name, "skipped", key, counters=manifest.get("counters", {}))
+    if failure_owner is not None:
+        failure_path = ws.failure_file(failure_owner, stage.name)
+        if failure_path.is_file():
+            previous = read_json(failure_path)
+            if previous.get("key") == key:
+                return StageOutcome(stage.name, "failed", key, reason=previous.get("reason"))
+    started = time.perf_counter()
+    try:
+        with atomic_artifact(artifact_dir) as tmp:
+            ctx = StageContext(
+                recipe=recipe,
+                options=options,
+                output=tmp,
+                inputs={name: path for name, (path, _) in upstream.items()},
+                episode=episode,
+            )
+            stage.run(ctx)
+            seconds = time.perf_counter() - started
+            write_json_atomic(
+                tmp / "manifest.json",
+                {
+                    "stage": stage.name,
+                    "version": stage.version,
+                    "key": key,
+                    "params": stage.params(recipe, options),
+                    "upstream": {name: k for name, (_, k) in upstream.items()},
+                    "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},
+                    "counters": dict(ctx.counters),
+                    "seconds": round(seconds, 3),
+                    "files": sorted(p.name for p in tmp.iterdir()),
+                },
+            )
+    except VedError as error:
+        reason = str(error)
+        logger.warning("%s: stage %s failed: %s", failure_owner or artifact_dir.parent.name, stage.name, reason)
+        if failure_owner is not None:
+            _record_failure(ws, failure_owner, stage, key, reason)
+        return StageOutcome(stage.name, "failed", key, time.perf_counter() - started, reason)
+    if failure_owner is not None:
+        _clear_failure(ws, failure_owner, stage)
+    return StageOutcome(stage.name, "ran", key, seconds, counters=dict(ctx.counters))
+
+
+def run_episode(
+    ws_root: Path,
+    episode_folder: Path,
+    stage_names: Sequence[str],
+    recipe: Recipe,
+    options: RunOptions,
+) -> EpisodeReport:
+    """Run `stage_names` (and whatever they need that is stale) for one episode. Process-pool safe."""
+    ws = Workspace(ws_root)
+    name = Path(episode_folder).name
+    report = EpisodeReport(name)
+    try:
+        episode = open_episode(Path(episode_folder))
+    except VedError as error:
+        ingest = stage_by_name("ingest")
+        _record_failure(ws, name, ingest, "unopenable", str(error))
+        report.outcomes.append(StageOutcome("ingest", "failed", reason=str(error)))
+        return report
+    keys: dict[str, tuple[Path, str]] = {}
+    needed = _with_dependencies(stage_names)
+    for stage in (s for s in STAGES if s.per_episode and s.name in needed):
+        upstream = {dep: keys[dep] for dep in stage.depends_on}
+        outcome = run_stage(stage, ws, ws.stage_dir(name, stage.name), recipe, options, upstream, episode, name)
+        report.outcomes.append(outcome)
+        if outcome.status == "failed":
+            for rest in (s for s in STAGES if s.per_episode and s.name in needed and s.name not in keys and s is not stage):
+                report.outcomes.append(StageOutcome(rest.name, "blocked", reason=f"{stage.name} failed"))
+            break
+        keys[stage.name] = (ws.stage_dir(name, stage.name), outcome.key or "")
+    return report
+
+
+def _with_dependencies(stage_names: Iterable[str]) -> set[str]:
+    needed: set[str] = set()
+    pending = list(stage_names)
+    while pending:
+        name = pending.pop()
+        if name in needed:
+            continue
+        needed.add(name)
+        pending.extend(stage_by_name(name).depends_on)
+    return needed
+
+
+def default_jobs() -> int:
+    return max(1, os.cpu_count() or 1)
+
+
+def run_episodes(
+    ws: Workspace,
+    episode_folders: Sequence[Path],
+    stage_names: Sequence[str],
+    recipe: Recipe,
+    options: RunOptions,
+    jobs: int = 1,
+    on_episode_done: Callable[[EpisodeReport], None] | None = None,
+) -> RunReport:
+    """Run the per-episode stages over many episodes, in `jobs` processes (1 = in this process).
+
+    Peak memory is bounded by `jobs` (each worker holds one episode at a time), not by the number
+    of episodes. One failing episode never stops the others.
+    """
+    ws.root.mkdir(parents=True, exist_ok=True)
+    remove_leftovers(ws.episodes_root)
+    report = RunReport()
+    results: dict[str, EpisodeReport] = {}
+    if jobs <= 1 or len(episode_folders) <= 1:
+        for folder in episode_folders:
+            result = run_episode(ws.root, folder, stage_names, recipe, options)
+            results[result.episode] = result
+            if on_episode_done:
+                on_episode_done(result)
+    else:
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+            futures = [pool.submit(run_episode, ws.root, f, stage_names, recipe, options) for f in episode_folders]
+            for future in as_completed(futures):
+                result = future.result()
+                results[result.episode] = result
+                if on_episode_done:
+                    on_episode_done(result)
+    report.episodes = [results[k] for k in sorted(results)]
+    return report

@@ -1,0 +1,46 @@
+"""frames: the gripper-aligned frame and raw width per frame, from the 3D hand landmarks.
+
+Opening axis thumb→index, approach axis from the palm towards the grasp point, origin at the
+thumb–index midpoint (docs/conventions.md). Degenerate hands are flagged, never turned into NaN
+poses that downstream code would trust.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ved_data import artifacts
+from ved_data.recipe import Recipe
+from ved_data.retarget.gripper_frame import GripperFrameConfig, gripper_frame_from_landmarks
+from ved_data.stages.base import RunOptions, Stage, StageContext
+
+
+class FramesStage(Stage):
+    name = "frames"
+    version = 1
+    depends_on = ("hands",)
+
+    def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
+        return GripperFrameConfig(**recipe.frames).model_dump(mode="json")
+
+    def run(self, ctx: StageContext) -> None:
+        landmarks = artifacts.load_table(ctx.inputs["hands"] / artifacts.LANDMARKS_TABLE)
+        points = landmarks["landmarks_cam"].astype(np.float64)
+        points[~landmarks["valid"].astype(bool)] = np.nan
+        frames = gripper_frame_from_landmarks(points, GripperFrameConfig(**ctx.recipe.frames))
+        artifacts.write_table(
+            ctx.output / artifacts.GRIPPER_TABLE,
+            {
+                "frame_index": landmarks["frame_index"],
+                "T_cam_gripper": frames.T_cam_gripper.astype(np.float64),
+                "raw_width": frames.raw_width.astype(np.float64),
+                "valid": frames.valid,
+                "flag": frames.flag.astype(np.int8),
+            },
+        )
+        for name, count in frames.flag_counts().items():
+            if name != "ok" and count:
+                ctx.count(f"flagged_{name}", count)
+        ctx.count("valid_frames", int(frames.valid.sum()))

@@ -1,0 +1,136 @@
+"""The workspace layout, in one place: every path a stage reads or writes is built here.
+
+    <workspace>/
+      workspace.json                      # raw root, task, resolved recipe (WorkspaceState)
+      episodes/<episode>/<stage>/         # one artifact folder per episode and stage
+        manifest.json                     # key, params, counters, files (written last)
+        ...                               # the stage's files (layouts in schemas/artifacts.md)
+      episodes/<episode>/<stage>.failed.json   # why the stage failed for this episode
+      datasets/<name>/<stage>/            # dataset-level stages (export)
+
+An artifact folder is trusted only if its manifest exists. Artifacts are built in a temporary
+sibling folder and renamed into place, so a crash or Ctrl-C never leaves a half-written artifact
+that a later run would trust.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import uuid
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+WORKSPACE_FILE = "workspace.json"
+EPISODES_DIR = "episodes"
+DATASETS_DIR = "datasets"
+MANIFEST_FILE = "manifest.json"
+FAILURE_SUFFIX = ".failed.json"
+TMP_MARKER = ".tmp-"
+TRASH_MARKER = ".trash-"
+DEFAULT_WORKSPACE = Path("ved-work")
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    """Write JSON to `path` via a temporary file and a rename (readers never see half a file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.name}{TMP_MARKER}{uuid.uuid4().hex[:8]}")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=str))
+    os.replace(tmp, path)
+
+
+def read_json(path: Path) -> Any:
+    return json.loads(path.read_text())
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """Paths of one workspace folder."""
+
+    root: Path
+
+    @property
+    def state_file(self) -> Path:
+        return self.root / WORKSPACE_FILE
+
+    @property
+    def episodes_root(self) -> Path:
+        return self.root / EPISODES_DIR
+
+    def episode_dir(self, episode: str) -> Path:
+        return self.episodes_root / episode
+
+    def stage_dir(self, episode: str, stage: str) -> Path:
+        return self.episode_dir(episode) / stage
+
+    def failure_file(self, episode: str, stage: str) -> Path:
+        return self.episode_dir(episode) / f"{stage}{FAILURE_SUFFIX}"
+
+    def dataset_stage_dir(self, dataset: str, stage: str) -> Path:
+        return self.root / DATASETS_DIR / dataset / stage
+
+    def episode_names(self) -> list[str]:
+        if not self.episodes_root.is_dir():
+            return []
+        return sorted(p.name for p in self.episodes_root.iterdir() if p.is_dir())
+
+
+def read_manifest(artifact_dir: Path) -> dict | None:
+    """The artifact's manifest, or None when the artifact is absent or was never completed."""
+    path = artifact_dir / MANIFEST_FILE
+    if not path.is_file():
+        return None
+    try:
+        return read_json(path)
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+@contextmanager
+def atomic_artifact(final_dir: Path) -> Iterator[Path]:
+    """Yield a fresh temporary folder; on success it replaces `final_dir` whole.
+
+    On an exception (or KeyboardInterrupt) the temporary folder is removed and `final_dir` is
+    left as it was. The swap renames the old folder aside first, so even a crash between the two
+    renames leaves no folder with a manifest that does not belong to its files.
+    """
+    final_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final_dir.with_name(f"{final_dir.name}{TMP_MARKER}{uuid.uuid4().hex[:8]}")
+    tmp.mkdir()
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    trash = None
+    if final_dir.exists():
+        trash = final_dir.with_name(f"{final_dir.name}{TRASH_MARKER}{uuid.uuid4().hex[:8]}")
+        os.replace(final_dir, trash)
+    os.replace(tmp, final_dir)
+    if trash is not None:
+        shutil.rmtree(trash, ignore_errors=True)
+
+
+def remove_leftovers(folder: Path) -> int:
+    """Delete temporary and trash folders an interrupted run left behind; returns how many."""
+    removed = 0
+    if not folder.is_dir():
+        return removed
+    for path in folder.rglob("*"):
+        if (TMP_MARKER in path.name or TRASH_MARKER in path.name) and path.exists():
+            if path.is_dir():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+            removed += 1
+    return removed
+
+
+def folder_size(folder: Path) -> int:
+    """Bytes of every file under `folder` (0 if absent)."""
+    if not folder.is_dir():
+        return 0
+    return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
