@@ -162,6 +162,19 @@ def test_injected_flip_is_corrected():
     np.testing.assert_allclose(out.T_cam_gripper, reference.T_cam_gripper, atol=1e-9)
 
 
+@pytest.mark.parametrize("seed", range(5))
+def test_wandering_opening_axis_does_not_flip_the_rest(seed):
+    """Ten frames with a random opening axis (tips nearly touching) must not flip what follows."""
+    rng = np.random.default_rng(seed)
+    truth, w = smooth_trajectory(120)
+    T = truth.copy()
+    T[50:60, :3, :3] = T[50:60, :3, :3] @ axis_angle_to_matrix(np.outer(rng.uniform(0, 2 * np.pi, 10), [0, 0, 1.0]))
+    out = filter_trajectory(T, w, np.ones(120, bool), FPS)
+    outside = np.r_[0:45, 65:120]
+    assert not out.flipped[outside].any()
+    assert np.max(geodesic_angle(out.T_cam_gripper[outside, :3, :3], truth[outside, :3, :3])) < 0.01
+
+
 def test_valid_frame_with_nan_is_treated_as_missing():
     truth, w = smooth_trajectory(60)
     T = truth.copy()

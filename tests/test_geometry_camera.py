@@ -44,7 +44,9 @@ def azure_colour_camera_at_vga() -> CameraIntrinsics:
 @pytest.mark.parametrize("size", [(4, 3), (640, 480), (97, 61)])
 def test_deproject_then_project_gives_the_pixel_grid_back(size: tuple[int, int]) -> None:
     width, height = size
-    K = CameraIntrinsics(width, height, fx=0.9 * width, fy=0.85 * width, cx=width / 2 - 0.3, cy=height / 2 + 0.7)
+    K = CameraIntrinsics(
+        width, height, fx=0.9 * width, fy=0.85 * width, cx=width / 2 - 0.3, cy=height / 2 + 0.7
+    )
     depth = np.random.default_rng(0).uniform(0.3, 3.0, (height, width)).astype(np.float32)
     points = deproject_depth(depth, K)
     assert points.shape == (height, width, 3)
@@ -115,6 +117,8 @@ def test_bad_inputs_raise_ved_errors() -> None:
 
 
 def test_distortion_given_as_a_list_is_stored_as_a_hashable_tuple() -> None:
-    K = CameraIntrinsics(64, 48, 50.0, 50.0, 32.0, 24.0, distortion=[0.1, -0.05, 0.001, 0.0])  # type: ignore[arg-type]
+    coefficients = [0.1, -0.05, 0.001, 0.0]
+    K = CameraIntrinsics(64, 48, 50.0, 50.0, 32.0, 24.0, distortion=coefficients)  # type: ignore[arg-type]
     assert K.distortion == (0.1, -0.05, 0.001, 0.0)
-    assert hash(K) == hash(CameraIntrinsics(64, 48, 50.0, 50.0, 32.0, 24.0, distortion=(0.1, -0.05, 0.001, 0.0)))
+    same = CameraIntrinsics(64, 48, 50.0, 50.0, 32.0, 24.0, distortion=tuple(coefficients))
+    assert hash(K) == hash(same) and K == same

@@ -92,6 +92,11 @@ def ingest(
     return run_episodes(ws, folders, INGEST_STAGES, recipe, RunOptions(), jobs=jobs, on_episode_done=on_episode_done)
 
 
+def default_dataset_name(recipe: Recipe, options: RunOptions) -> str:
+    design = options.cer_design or recipe.cer.design
+    return f"{recipe.task.name}_{options.variant.replace('+', '_')}_{design}"
+
+
 @dataclass
 class CanonicalizeResult:
     report: RunReport
@@ -112,26 +117,19 @@ def canonicalize(
     recipe = apply_overrides(state.recipe, overrides)
     folders = discover_episodes(state.raw_root)
     report = run_episodes(ws, folders, CANONICAL_STAGES, recipe, options, jobs=jobs, on_episode_done=on_episode_done)
-    done = [e.episode for e in report.episodes if e.failed is None and any(o.stage == "canonical" for o in e.outcomes)]
+    done = [e for e in report.episodes if e.failed is None and e.artifact("canonical") is not None]
     if not done:
         raise VedError("no episode made it through canonicalization; see `ved-data status` for the reasons")
     export = stage_by_name("export")
-    dataset_name = options.dataset_name or f"{recipe.task.name}_{options.variant.replace('+', '_')}_{options.cer_design or recipe.cer.design}"
-    upstream = {}
-    for episode in done:
-        for stage in ("ingest", "actions", "canonical"):
-            path = ws.stage_dir(episode, stage)
-            upstream[f"{episode}/{stage}"] = (path, (read_manifest(path) or {}).get("key", ""))
-    outcome = run_stage(
-        export, ws, ws.dataset_stage_dir(dataset_name, "export"), recipe, options, upstream, None, None
-    )
-    export_report = EpisodeReport(f"dataset:{dataset_name}", [outcome])
-    report.episodes.append(export_report)
+    dataset_name = options.dataset_name or default_dataset_name(recipe, options)
+    upstream = {f"{e.episode}/{stage}": e.artifact(stage) for e in done for stage in ("ingest", "actions", "canonical")}
+    outcome = run_stage(export, ws, ws.dataset_stage_root(dataset_name, "export"), recipe, options, upstream, None, None)
+    report.episodes.append(EpisodeReport(f"dataset:{dataset_name}", [outcome]))
     if outcome.status == "failed":
         raise VedError(f"export failed: {outcome.reason}")
     from ved_data.stages.export import dataset_summary  # local: export pulls in lerobot
 
-    summary = dataset_summary(ws.dataset_stage_dir(dataset_name, "export"))
+    summary = dataset_summary(outcome.path)
     dataset_path = Path(summary["path"])
     if options.output is not None:
         dataset_path = _publish(dataset_path, Path(options.output))
@@ -160,10 +158,16 @@ class StatusRow:
     size_bytes: int
 
 
-def status(workspace: Path) -> list[StatusRow]:
-    """Episodes × stages: done, stale (inputs or parameters changed), failed (reason), missing."""
+def status(workspace: Path, options: RunOptions | None = None) -> list[StatusRow]:
+    """Episodes × stages: done, stale (inputs or parameters changed), failed (reason), missing.
+
+    Expected keys are recomputed from the workspace's recipe and the raw files, as a run would;
+    a stage is `done` when an artifact with that key exists, `stale` when only artifacts made
+    with other inputs or parameters exist. The canonical stage is judged for `options` (default:
+    the options its most recent artifact was made with).
+    """
     from ved_data.capture import open_episode
-    from ved_data.workspace import folder_size
+    from ved_data.workspace import completed_keys, folder_size
 
     ws = Workspace(Path(workspace))
     state = load_state(ws)
@@ -172,37 +176,47 @@ def status(workspace: Path) -> list[StatusRow]:
         folders = discover_episodes(state.raw_root)
     except VedError:
         folders = [state.raw_root / name for name in ws.episode_names()]
-    options = RunOptions()
     for folder in folders:
         name = folder.name
         try:
             episode = open_episode(folder)
+            open_error = ""
         except VedError as error:
-            episode = None
-            open_error = str(error)
+            episode, open_error = None, str(error)
         keys: dict[str, str] = {}
         for stage in (s for s in STAGES if s.per_episode):
-            artifact = ws.stage_dir(name, stage.name)
-            manifest = read_manifest(artifact)
+            root = ws.stage_root(name, stage.name)
+            existing = completed_keys(root)
             failure = ws.failure_file(name, stage.name)
-            if failure.is_file():
-                rows.append(StatusRow(name, stage.name, "failed", read_json(failure).get("reason", ""), 0))
-                break
             if episode is None:
                 rows.append(StatusRow(name, stage.name, "failed", open_error, 0))
                 break
-            if manifest is None:
-                rows.append(StatusRow(name, stage.name, "missing", "", 0))
-                continue
-            stage_options = RunOptions(**manifest.get("options", {})) if manifest.get("options") else options
+            stage_options = options or _latest_options(root, existing)
             expected = stage.cache_key(state.recipe, stage_options, {d: keys.get(d, "") for d in stage.depends_on}, episode)
-            counters = manifest.get("counters", {})
-            detail = ", ".join(f"{k}={v}" for k, v in sorted(counters.items()))
-            rows.append(
-                StatusRow(name, stage.name, "done" if expected == manifest.get("key") else "stale", detail, folder_size(artifact))
-            )
-            keys[stage.name] = manifest.get("key", "")
+            keys[stage.name] = expected
+            if expected in existing:
+                manifest = read_manifest(root / expected) or {}
+                detail = ", ".join(f"{k}={v}" for k, v in sorted(manifest.get("counters", {}).items()))
+                rows.append(StatusRow(name, stage.name, "done", detail, folder_size(root / expected)))
+            elif failure.is_file() and read_json(failure).get("key") in (expected, "unopenable"):
+                rows.append(StatusRow(name, stage.name, "failed", read_json(failure).get("reason", ""), 0))
+            elif existing:
+                rows.append(StatusRow(name, stage.name, "stale", "inputs or parameters changed since the last run", folder_size(root)))
+            else:
+                rows.append(StatusRow(name, stage.name, "missing", "", 0))
     return rows
+
+
+def _latest_options(stage_root: Path, keys: list[str]) -> RunOptions:
+    """The run options of the most recently written artifact under `stage_root` (defaults if none)."""
+    manifests = [(root / "manifest.json") for root in (stage_root / k for k in keys)]
+    manifests = [m for m in manifests if m.is_file()]
+    if not manifests:
+        return RunOptions()
+    latest = max(manifests, key=lambda m: m.stat().st_mtime_ns)
+    stored = read_json(latest).get("options") or {}
+    fields = {f for f in RunOptions.__dataclass_fields__}
+    return RunOptions(**{k: v for k, v in stored.items() if k in fields})
 
 
 def downstream_stages(stage: str) -> list[str]:
@@ -219,9 +233,9 @@ def clean(workspace: Path, stage: str) -> list[Path]:
     removed: list[Path] = []
     for name in downstream_stages(stage):
         if name == "export":
-            targets = list((ws.root / "datasets").glob("*/export")) if (ws.root / "datasets").is_dir() else []
+            targets = list(ws.datasets_root.glob("*/export")) if ws.datasets_root.is_dir() else []
         else:
-            targets = [ws.stage_dir(ep, name) for ep in ws.episode_names()]
+            targets = [ws.stage_root(ep, name) for ep in ws.episode_names()]
             targets += [ws.failure_file(ep, name) for ep in ws.episode_names()]
         for target in targets:
             if target.is_dir():

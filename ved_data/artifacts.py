@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import io
 import json
-import zlib
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +17,7 @@ import pyarrow.parquet as pq
 
 FRAMES_TABLE = "frames.parquet"
 LANDMARKS_TABLE = "landmarks.parquet"
-MASKS_FILE = "masks.npz"
+MASKS_FILE = "masks.bin"
 GRIPPER_TABLE = "gripper_frames.parquet"
 ACTIONS_TABLE = "actions.parquet"
 CLOUDS_FILE = "clouds.npz"
@@ -70,21 +69,17 @@ def table_metadata(path: Path) -> dict[str, str]:
 
 
 def write_masks(path: Path, masks: np.ndarray) -> None:
-    """(T, H, W) bool → bit-packed, zlib-compressed `.npz` (a 640×480 mask is ~1–3 kB)."""
-    masks = np.asarray(masks, dtype=bool)
-    if masks.ndim != 3:
-        raise ValueError(f"masks must be (T, H, W), got {masks.shape}")
-    packed = zlib.compress(np.packbits(masks, axis=None).tobytes(), level=6)
-    with open(path, "wb") as handle:
-        np.savez(handle, shape=np.asarray(masks.shape, dtype=np.int64), packed=np.frombuffer(packed, dtype=np.uint8))
+    """(T, H, W) bool → the compact mask stream of `ved_data.perception.masks.encode_masks`."""
+    from ved_data.perception.masks import encode_masks
+
+    path.write_bytes(encode_masks(np.asarray(masks, dtype=bool)))
 
 
 def load_masks(path: Path) -> np.ndarray:
     """Inverse of `write_masks`: (T, H, W) bool."""
-    with np.load(path) as data:
-        shape = tuple(int(s) for s in data["shape"])
-        bits = np.frombuffer(zlib.decompress(data["packed"].tobytes()), dtype=np.uint8)
-    return np.unpackbits(bits, count=int(np.prod(shape))).astype(bool).reshape(shape)
+    from ved_data.perception.masks import decode_masks
+
+    return decode_masks(path.read_bytes())
 
 
 def write_clouds(path: Path, frame_index: np.ndarray, clouds: list[np.ndarray], labels: list[np.ndarray]) -> None:

@@ -125,7 +125,9 @@ def _dense_box_samples(lo: np.ndarray, hi: np.ndarray, voxel_size: float) -> np.
     return np.stack([g.reshape(-1) for g in grid], axis=1)
 
 
-def _voxelized_box(lo: tuple[float, float, float], hi: tuple[float, float, float], voxel_size: float) -> np.ndarray:
+def _voxelized_box(
+    lo: tuple[float, float, float], hi: tuple[float, float, float], voxel_size: float
+) -> np.ndarray:
     """(K, 3) float64: a box sampled densely and voxelized on a grid anchored at its min corner."""
     lo_array, hi_array = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
     return voxel_downsample_xyz(_dense_box_samples(lo_array, hi_array, voxel_size), voxel_size, lo_array)
@@ -155,7 +157,8 @@ def _module_templates(
         finger = _voxelized_box((-fx / 2, -fy / 2, -fz), (fx / 2, fy / 2, 0.0), voxel_size)
         half_span, z0 = geometry.bar_half_span_x, geometry.bar_center_z
         half_y, half_t = geometry.bar_size_y / 2, geometry.bar_thickness / 2
-        fixed = _voxelized_box((-half_span, -half_y, z0 - half_t), (half_span, half_y, z0 + half_t), voxel_size)
+        bar_lo, bar_hi = (-half_span, -half_y, z0 - half_t), (half_span, half_y, z0 + half_t)
+        fixed = _voxelized_box(bar_lo, bar_hi, voxel_size)
     elif design == "tips":
         finger = _voxelized_box((-fx / 2, -fy / 2, -geometry.tip_length), (fx / 2, fy / 2, 0.0), voxel_size)
         fixed = np.zeros((0, 3))

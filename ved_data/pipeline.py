@@ -47,6 +47,7 @@ class StageOutcome:
     seconds: float = 0.0
     reason: str | None = None
     counters: dict[str, int] = field(default_factory=dict)
+    path: Path | None = None
 
 
 @dataclass
@@ -57,6 +58,11 @@ class EpisodeReport:
     @property
     def failed(self) -> StageOutcome | None:
         return next((o for o in self.outcomes if o.status == "failed"), None)
+
+    def artifact(self, stage: str) -> tuple[Path, str] | None:
+        """(folder, key) of the stage's artifact this run used or made, if it has one."""
+        outcome = next((o for o in self.outcomes if o.stage == stage and o.status in ("ran", "skipped")), None)
+        return (outcome.path, outcome.key) if outcome is not None and outcome.path is not None else None
 
 
 @dataclass
@@ -91,18 +97,19 @@ def _clear_failure(ws: Workspace, episode: str, stage: Stage) -> None:
 def run_stage(
     stage: Stage,
     ws: Workspace,
-    artifact_dir: Path,
+    stage_root: Path,
     recipe: Recipe,
     options: RunOptions,
     upstream: dict[str, tuple[Path, str]],
     episode: RawEpisode | None,
     failure_owner: str | None,
 ) -> StageOutcome:
-    """Run one stage if its cache key changed; record success in its manifest or failure beside it."""
+    """Run one stage unless an artifact with its cache key exists; record a failure beside it."""
     key = stage.cache_key(recipe, options, {name: k for name, (_, k) in upstream.items()}, episode)
+    artifact_dir = stage_root / key
     manifest = read_manifest(artifact_dir)
     if manifest is not None and manifest.get("key") == key:
-        return StageOutcome(stage.name, "skipped", key, counters=manifest.get("counters", {}))
+        return StageOutcome(stage.name, "skipped", key, path=artifact_dir, counters=manifest.get("counters", {}))
     if failure_owner is not None:
         failure_path = ws.failure_file(failure_owner, stage.name)
         if failure_path.is_file():
@@ -137,13 +144,13 @@ def run_stage(
             )
     except VedError as error:
         reason = str(error)
-        logger.warning("%s: stage %s failed: %s", failure_owner or artifact_dir.parent.name, stage.name, reason)
+        logger.warning("%s: stage %s failed: %s", failure_owner or stage_root.parent.name, stage.name, reason)
         if failure_owner is not None:
             _record_failure(ws, failure_owner, stage, key, reason)
         return StageOutcome(stage.name, "failed", key, time.perf_counter() - started, reason)
     if failure_owner is not None:
         _clear_failure(ws, failure_owner, stage)
-    return StageOutcome(stage.name, "ran", key, seconds, counters=dict(ctx.counters))
+    return StageOutcome(stage.name, "ran", key, seconds, path=artifact_dir, counters=dict(ctx.counters))
 
 
 def run_episode(
@@ -168,13 +175,13 @@ def run_episode(
     needed = _with_dependencies(stage_names)
     for stage in (s for s in STAGES if s.per_episode and s.name in needed):
         upstream = {dep: keys[dep] for dep in stage.depends_on}
-        outcome = run_stage(stage, ws, ws.stage_dir(name, stage.name), recipe, options, upstream, episode, name)
+        outcome = run_stage(stage, ws, ws.stage_root(name, stage.name), recipe, options, upstream, episode, name)
         report.outcomes.append(outcome)
         if outcome.status == "failed":
             for rest in (s for s in STAGES if s.per_episode and s.name in needed and s.name not in keys and s is not stage):
                 report.outcomes.append(StageOutcome(rest.name, "blocked", reason=f"{stage.name} failed"))
             break
-        keys[stage.name] = (ws.stage_dir(name, stage.name), outcome.key or "")
+        keys[stage.name] = (outcome.path, outcome.key or "")
     return report
 
 

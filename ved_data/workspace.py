@@ -2,11 +2,15 @@
 
     <workspace>/
       workspace.json                      # raw root, task, resolved recipe (WorkspaceState)
-      episodes/<episode>/<stage>/         # one artifact folder per episode and stage
+      episodes/<episode>/<stage>/<key>/   # one artifact folder per episode, stage and cache key
         manifest.json                     # key, params, counters, files (written last)
         ...                               # the stage's files (layouts in schemas/artifacts.md)
       episodes/<episode>/<stage>.failed.json   # why the stage failed for this episode
-      datasets/<name>/<stage>/            # dataset-level stages (export)
+      datasets/<name>/<stage>/<key>/      # dataset-level stages (export)
+
+Artifacts are content-addressed by their cache key, so switching a parameter back (or building
+the four ablation variants from one ingest) finds the earlier result instead of recomputing it;
+`ved-data clean` drops what is no longer wanted.
 
 An artifact folder is trusted only if its manifest exists. Artifacts are built in a temporary
 sibling folder and renamed into place, so a crash or Ctrl-C never leaves a half-written artifact
@@ -63,14 +67,19 @@ class Workspace:
     def episode_dir(self, episode: str) -> Path:
         return self.episodes_root / episode
 
-    def stage_dir(self, episode: str, stage: str) -> Path:
+    def stage_root(self, episode: str, stage: str) -> Path:
+        """Folder holding every cached artifact (one sub-folder per key) of `stage` for `episode`."""
         return self.episode_dir(episode) / stage
 
     def failure_file(self, episode: str, stage: str) -> Path:
         return self.episode_dir(episode) / f"{stage}{FAILURE_SUFFIX}"
 
-    def dataset_stage_dir(self, dataset: str, stage: str) -> Path:
+    def dataset_stage_root(self, dataset: str, stage: str) -> Path:
         return self.root / DATASETS_DIR / dataset / stage
+
+    @property
+    def datasets_root(self) -> Path:
+        return self.root / DATASETS_DIR
 
     def episode_names(self) -> list[str]:
         if not self.episodes_root.is_dir():
@@ -127,6 +136,13 @@ def remove_leftovers(folder: Path) -> int:
                 path.unlink(missing_ok=True)
             removed += 1
     return removed
+
+
+def completed_keys(stage_root: Path) -> list[str]:
+    """Keys of the completed artifacts under a stage root (folders with a manifest)."""
+    if not stage_root.is_dir():
+        return []
+    return sorted(p.name for p in stage_root.iterdir() if p.is_dir() and (p / MANIFEST_FILE).is_file())
 
 
 def folder_size(folder: Path) -> int:

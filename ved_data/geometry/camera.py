@@ -100,7 +100,8 @@ def ray_grid(intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
     """
     uv = pixel_grid(intrinsics)
     if intrinsics.has_distortion:
-        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, UNDISTORT_MAX_ITERATIONS, UNDISTORT_EPSILON)
+        stop = cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS
+        criteria = (stop, UNDISTORT_MAX_ITERATIONS, UNDISTORT_EPSILON)
         rays = cv2.undistortPointsIter(
             uv.reshape(-1, 1, 2),
             intrinsics.matrix,

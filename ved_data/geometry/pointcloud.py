@@ -55,7 +55,8 @@ def _check_frame(
         )
     if mask_remove is not None and (mask_remove.shape != intrinsics.shape or mask_remove.dtype != np.bool_):
         raise PointCloudError(
-            f"mask_remove must be (H, W) = {intrinsics.shape} bool, got {mask_remove.shape} {mask_remove.dtype}"
+            f"mask_remove must be (H, W) = {intrinsics.shape} bool, "
+            f"got {mask_remove.shape} {mask_remove.dtype}"
         )
 
 
@@ -263,6 +264,9 @@ def benchmark_canonical_vs_open3d(
         "open3d_version": o3d.__version__,
     }
     logger.info(
-        "canonical cloud: ours %.2f ms, Open3D %.2f ms per frame (x%.2f)", ours_ms, o3d_ms, figures["ratio_vs_open3d"]
+        "canonical cloud: ours %.2f ms, Open3D %.2f ms per frame (x%.2f)",
+        ours_ms,
+        o3d_ms,
+        figures["ratio_vs_open3d"],
     )
     return figures

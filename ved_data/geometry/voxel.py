@@ -31,6 +31,11 @@ logger = logging.getLogger(__name__)
 PAPER_VOXEL_SIZE_M = 0.005
 PAPER_WORKSPACE_MIN_M = (-0.5, -0.6, 0.3)
 PAPER_WORKSPACE_MAX_M = (0.5, 0.4, 1.3)
+# Points whose coordinate lies exactly on a voxel face in real arithmetic (e.g. z = 0.875 m from
+# millimetre depth, with the face at 0.3 + 115 * 0.005) can land a rounding error (~1e-13 voxel)
+# below it in float64; this nudge, in voxel units (5 pm at 5 mm), puts them in the upper voxel
+# as the half-open cell definition says, whatever the origin's binary rounding.
+FACE_SNAP_VOXELS = 1e-9
 # Linear keys fit in int32 (faster sort) while the occupied key box has fewer cells than this.
 _INT32_KEY_LIMIT = 2**31 - 1
 
@@ -91,11 +96,18 @@ def voxel_keys(xyz: np.ndarray, voxel_size: float, origin: np.ndarray) -> np.nda
     """(N, 3) int64 voxel index of each of the (N, 3) points on the grid anchored at `origin`.
 
     Voxel (i, j, k) covers [origin + (i, j, k) * voxel, origin + (i+1, j+1, k+1) * voxel).
-    Computed in float64 as floor((p - origin) / voxel), the same arithmetic as Open3D.
+    Computed in float64 as floor((p - origin) / voxel + FACE_SNAP_VOXELS): Open3D's arithmetic
+    plus the face nudge (see `FACE_SNAP_VOXELS`).
     """
     xyz = check_points(xyz, "xyz")
     origin = np.asarray(origin, dtype=np.float64)
-    return np.floor((xyz.astype(np.float64, copy=False) - origin) / voxel_size).astype(np.int64)
+    keys = [_axis_index(xyz[:, axis], voxel_size, float(origin[axis])) for axis in range(3)]
+    return np.stack(keys, axis=1).astype(np.int64)
+
+
+def _axis_index(coordinate: np.ndarray, voxel_size: float, origin: float) -> np.ndarray:
+    """(N,) float64 voxel index along one axis (integer-valued), with the face nudge."""
+    return np.floor((coordinate.astype(np.float64, copy=False) - origin) / voxel_size + FACE_SNAP_VOXELS)
 
 
 def _check_voxel_args(voxel_size: float, origin: np.ndarray | tuple[float, float, float]) -> np.ndarray:
@@ -116,7 +128,7 @@ def _voxel_group_ids(
     cumulative count of key changes scattered back to the points. Coordinates are handled as
     separate 1-D arrays: contiguous passes are several times faster than (N, 3) axis reductions.
     """
-    index = [np.floor((c - o) / voxel_size) for c, o in zip((x, y, z), origin)]
+    index = [_axis_index(c, voxel_size, float(o)) for c, o in zip((x, y, z), origin)]
     lows = [float(i.min()) for i in index]
     dims = [int(i.max() - low) + 1 for i, low in zip(index, lows)]
     # float64 holds these integers exactly (< 2**53), so the key is built without int casts.

@@ -8,8 +8,9 @@ regularization"; this module is that step, in a fixed order:
 
 1. **flip correction** — when the opening axis x reverses relative to the previous usable
    frame while the approach axis z stays put, the frame is rotated by pi about z (x, y -> -x, -y).
-   Flip parity accumulates along the episode; the orientation held by the majority of frames
-   is taken as the right one.
+   Flip parity accumulates along runs of coherent frames; noisy stretches (a wandering x) do
+   not propagate it (see `_detect_flips`); the orientation held by the majority of frames is
+   taken as the right one.
 2. **outlier rejection** — greedy: repeatedly reject the usable frame that most violates the
    velocity or acceleration limits (linear and angular), until none does. The acceleration
    test compares a frame with the line (slerp for rotations) through its two neighbours;
@@ -107,6 +108,11 @@ class FilterConfig(BaseModel):
     """The opening axis must turn by more than this (deg) between usable frames to count as a flip."""
     flip_max_approach_change_deg: float = Field(default=60.0, gt=0, le=180)
     """...while the approach axis turns by less than this (deg)."""
+    flip_stable_angle_deg: float = Field(default=20.0, gt=0, lt=90)
+    """Consecutive frames whose opening axes differ by more than this (deg, up to sign) are not
+    linked for flip tracking (see `_detect_flips`)."""
+    flip_min_run_frames: int = Field(default=5, ge=1)
+    """Runs of linked frames at least this long are trusted as orientation references."""
     pose_half_window: int = Field(default=DEFAULT_POSE_HALF_WINDOW, ge=0)
     """Half window (frames) of the position and rotation smoother; 0 disables smoothing."""
     width_half_window: int = Field(default=DEFAULT_WIDTH_HALF_WINDOW, ge=0)
@@ -224,21 +230,57 @@ def filter_trajectory(
 
 
 def _detect_flips(rotations: np.ndarray, usable: np.ndarray, config: FilterConfig) -> np.ndarray:
-    """(T,) bool: usable frames whose orientation is flipped by pi about z w.r.t. the majority."""
+    """(T,) bool: usable frames whose orientation is flipped by pi about z w.r.t. the majority.
+
+    Consecutive usable frames are *linked* when their opening axes agree up to sign (within
+    `flip_stable_angle_deg`) and their approach axes agree: a thumb/index swap keeps the link
+    (x -> -x), a wandering axis (fingertips nearly touching) breaks it. Inside a run of linked
+    frames the flip parity is exact (x reverses or it does not). Runs of at least
+    `flip_min_run_frames` are reliable and are chained to each other by the nearer sign; frames
+    of shorter runs (noise) are each compared with the last reliable frame before them. This
+    keeps a noisy stretch from toggling the parity of everything after it.
+    """
     flipped = np.zeros(rotations.shape[0], dtype=bool)
     idx = np.flatnonzero(usable)
-    if idx.size < 2:
+    k = idx.size
+    if k < 2:
         return flipped
+    cos_flip = np.cos(np.radians(config.flip_min_angle_deg))
+    cos_keep_z = np.cos(np.radians(config.flip_max_approach_change_deg))
     x_axis, z_axis = rotations[idx, :, 0], rotations[idx, :, 2]
+
     x_dot = np.sum(x_axis[1:] * x_axis[:-1], axis=1)
     z_dot = np.sum(z_axis[1:] * z_axis[:-1], axis=1)
-    step = (x_dot < np.cos(np.radians(config.flip_min_angle_deg))) & (
-        z_dot > np.cos(np.radians(config.flip_max_approach_change_deg))
-    )
-    parity = np.concatenate([[0], np.cumsum(step) % 2]).astype(bool)
-    if 2 * np.count_nonzero(parity) > idx.size:
-        parity = ~parity
-    flipped[idx] = parity
+    linked = (np.abs(x_dot) > np.cos(np.radians(config.flip_stable_angle_deg))) & (z_dot > cos_keep_z)
+    run_id = np.concatenate([[0], np.cumsum(~linked)])
+    reversal = np.concatenate([[0], np.cumsum(linked & (x_dot < 0))])
+    run_starts = np.flatnonzero(np.diff(np.concatenate([[-1], run_id])))
+    parity = ((reversal - reversal[run_starts][run_id]) % 2).astype(bool)  # within each run
+
+    run_length = np.bincount(run_id)
+    reliable_runs = np.flatnonzero(run_length >= config.flip_min_run_frames)
+    if reliable_runs.size == 0:
+        reliable_runs = np.array([int(np.argmax(run_length))])
+    previous_end = None
+    for run in reliable_runs:  # chain reliable runs by the nearer sign (a handful of runs)
+        members = run_id == run
+        first = int(np.flatnonzero(members)[0])
+        if previous_end is not None:
+            ref_x = -x_axis[previous_end] if parity[previous_end] else x_axis[previous_end]
+            own_x = -x_axis[first] if parity[first] else x_axis[first]
+            if np.dot(ref_x, own_x) < 0 and np.dot(z_axis[previous_end], z_axis[first]) > cos_keep_z:
+                parity[members] = ~parity[members]
+        previous_end = int(np.flatnonzero(members)[-1])
+    reliable = np.isin(run_id, reliable_runs)
+    if 2 * np.count_nonzero(parity & reliable) > np.count_nonzero(reliable):
+        parity[reliable] = ~parity[reliable]
+
+    # every other frame: compared with the last reliable frame at or before it (the first one if none)
+    rank = np.maximum(np.cumsum(reliable) - 1, 0)
+    ref_frames = np.flatnonzero(reliable)[rank]
+    ref_x = np.where(parity[ref_frames, None], -x_axis[ref_frames], x_axis[ref_frames])
+    relative = (np.sum(x_axis * ref_x, axis=1) < cos_flip) & (np.sum(z_axis * z_axis[ref_frames], axis=1) > cos_keep_z)
+    flipped[idx] = np.where(reliable, parity, relative)
     return flipped
 
 

@@ -26,9 +26,10 @@ episode that never re-opens has no release and no retreat.
 
 Override sidecar `phases.json` in the episode folder, one of:
     {"boundaries": {"grasp": 12, "transport": 20, "release": 41, "retreat": 50}}
-        first frame of each listed phase; unlisted phases keep their detected start (moved if
-        needed to stay in order); frames before the first phase are approach; a boundary at or
-        beyond the episode length means that phase does not occur.
+        first frame of each listed phase; unlisted phases keep their detected start, which
+        must stay in order with the listed ones (else `CaptureError`: list them too); frames
+        before the first phase are approach; a boundary at or beyond the episode length means
+        that phase does not occur.
     {"per_frame": [0, 0, 1, 1, 2, ...]}
         the full phase list, one code per frame.
 Other keys (e.g. "note") are ignored.
@@ -102,6 +103,10 @@ class PhaseOverride:
 
     boundaries: dict[str, int] | None = None
     per_frame: np.ndarray | None = None
+
+    def apply(self, phase: np.ndarray) -> np.ndarray:
+        """Same as `apply_phase_override(phase, self)`."""
+        return apply_phase_override(phase, self)
 
 
 # --------------------------------------------------------------------------- segmentation
@@ -304,13 +309,19 @@ def apply_phase_override(phase: np.ndarray, override: PhaseOverride | None) -> n
         if p.name.lower() in override.boundaries:
             starts[j] = min(override.boundaries[p.name.lower()], n)
             fixed[j] = True
-    # keep detected (unfixed) starts between the user's fixed ones, then enforce order
-    for j in np.flatnonzero(~fixed):
-        left = starts[:j][fixed[:j]]
-        right = starts[j + 1:][fixed[j + 1:]]
-        lower = left.max() if left.size else 0
-        upper = right.min() if right.size else n
-        starts[j] = np.clip(starts[j], lower, upper)
+    # a detected start may only stand where it keeps the order with the listed ones; otherwise
+    # the sidecar is ambiguous (what happens to the squeezed phase?) and must list it too
+    conflicts = [
+        f"detected {phases[j].name.lower()} start {starts[j]} is out of order with the listed "
+        f"{phases[k].name.lower()} start {starts[k]}"
+        for j in np.flatnonzero(~fixed) for k in np.flatnonzero(fixed)
+        if detected[j] < n and ((k < j and starts[j] < starts[k]) or (k > j and starts[j] > starts[k]))
+    ]
+    if conflicts:
+        raise CaptureError("phase override: " + "; ".join(conflicts) + "; list those phases in phases.json too")
+    for j in np.flatnonzero(~fixed & (detected >= n)):  # absent detected phase: zero length, blocks nothing
+        later_fixed = starts[j + 1:][fixed[j + 1:]]
+        starts[j] = later_fixed.min() if later_fixed.size else n
     starts = np.maximum.accumulate(starts)
 
     out = np.full(n, Phase.APPROACH, dtype=np.int8)

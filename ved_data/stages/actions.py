@@ -19,13 +19,18 @@ from ved_data.capture import CaptureMeta
 from ved_data.errors import StageError
 from ved_data.geometry.rotations import pose_to_action
 from ved_data.recipe import Recipe
+from ved_data.retarget.actions import build_actions
 from ved_data.retarget.filtering import FilterConfig, filter_trajectory
-from ved_data.retarget.phases import PhaseConfig, load_phase_override, recovery_eligible, segment_phases
+from ved_data.retarget.phases import (
+    PHASE_OVERRIDE_FILENAME,
+    PhaseConfig,
+    apply_phase_override,
+    load_phase_override,
+    recovery_eligible,
+    segment_phases,
+)
 from ved_data.retarget.width_map import WidthMapConfig, map_width
 from ved_data.stages.base import RunOptions, Stage, StageContext
-
-PHASE_OVERRIDE_FILE = "phases.json"
-
 
 def width_map_config(recipe: Recipe) -> WidthMapConfig:
     return WidthMapConfig(**{"max_width": recipe.gripper.max_width, **recipe.width_map})
@@ -55,7 +60,7 @@ class ActionsStage(Stage):
         """The optional per-episode phase override sidecar is an input too."""
         if episode is None:
             return None
-        override = episode.folder / PHASE_OVERRIDE_FILE
+        override = episode.folder / PHASE_OVERRIDE_FILENAME
         return override.read_text() if override.is_file() else None
 
     def run(self, ctx: StageContext) -> None:
@@ -80,18 +85,19 @@ class ActionsStage(Stage):
         segment = np.full(n, -1, dtype=np.int64)
         phase = np.zeros(n, dtype=np.int8)
         phase_cfg = PhaseConfig(**ctx.recipe.phases)
-        override_path = ctx.episode.folder / PHASE_OVERRIDE_FILE if ctx.episode else None
-        override = load_phase_override(override_path) if override_path and override_path.is_file() else None
+        override = load_phase_override(ctx.episode.folder) if ctx.episode else None
         for number, (start, stop) in enumerate(filtered.spans):
             segment[start:stop] = number
             phase[start:stop] = segment_phases(widths[start:stop], poses[start:stop, :3, 3], meta.fps, phase_cfg)
         if override is not None:
-            phase = override.apply(phase)
+            phase = apply_phase_override(phase, override)
             ctx.count("phase_override", 1)
         eligible = recovery_eligible(phase, widths, poses, None, phase_cfg) & keep
 
         targets = next_in_span(poses, filtered.spans)
         target_widths = next_in_span(widths, filtered.spans)
+        T_base_cam = np.asarray(meta.T_base_camera, dtype=np.float64) if meta.T_base_camera is not None else None
+        built = build_actions(targets, target_widths, T_base_cam)  # action_cam (+ action_base with extrinsics)
         columns: dict[str, np.ndarray] = {
             "frame_index": gripper["frame_index"],
             "kept": keep,
@@ -101,13 +107,10 @@ class ActionsStage(Stage):
             "pose": poses,
             "width": widths,
             "state": pose_to_action(poses, widths).astype(np.float32),
-            "action_cam": pose_to_action(targets, target_widths).astype(np.float32),
+            **built,
             "phase": phase,
             "recovery_eligible": eligible,
         }
-        if meta.T_base_camera is not None:
-            T_base_cam = np.asarray(meta.T_base_camera, dtype=np.float64)
-            columns["action_base"] = pose_to_action(T_base_cam @ targets, target_widths).astype(np.float32)
         artifacts.write_table(ctx.output / artifacts.ACTIONS_TABLE, columns)
         ctx.count("kept_frames", int(keep.sum()))
         ctx.count("recovery_eligible", int(eligible.sum()))

@@ -19,6 +19,7 @@ import numpy as np
 from ved_data import __version__, artifacts
 from ved_data.capture import CaptureMeta, read_color
 from ved_data.errors import StageError
+from ved_data.export.cloud_stats import per_channel_cloud_stats
 from ved_data.export.lerobot_features import ACTION_NAMES, dataset_features, pack_cloud
 from ved_data.recipe import Recipe
 from ved_data.stages.base import RunOptions, Stage, StageContext
@@ -82,51 +83,52 @@ class ExportStage(Stage):
         per_episode: dict[str, int] = {}
         global_index = 0
         lerobot_episodes = 0
-        try:
-            for episode in episodes:
-                frames = artifacts.load_table(ctx.inputs[f"{episode}/ingest"] / artifacts.FRAMES_TABLE)
-                actions = artifacts.load_table(ctx.inputs[f"{episode}/actions"] / artifacts.ACTIONS_TABLE)
-                clouds = artifacts.CloudSequence(ctx.inputs[f"{episode}/canonical"] / artifacts.CLOUDS_FILE)
-                views_path = ctx.inputs[f"{episode}/canonical"] / artifacts.VIEWS_FILE
-                views = np.load(views_path)["images"] if views_path.is_file() else None
-                kept = np.flatnonzero(actions["kept"])
-                if len(kept) != len(clouds):
-                    raise StageError(f"{episode}: {len(kept)} kept frames but {len(clouds)} clouds")
-                cloud_of_row = {int(row): i for i, row in enumerate(kept)}
-                segments = [np.flatnonzero(actions["segment"] == s) for s in np.unique(actions["segment"][kept])]
-                for rows in segments:  # a long tracking gap splits an episode (recipe filter.long_gap = "split")
-                    for frame_row in rows:
-                        cloud_index = cloud_of_row[int(frame_row)]
-                        frame_number = int(frames["frame_index"][frame_row])
-                        points, labels = clouds[cloud_index]
-                        flat, packed_labels, subsampled = pack_cloud(points, labels, recipe.export.num_points, seed=global_index)
-                        frames_subsampled += int(subsampled)
-                        raw_rgb = read_color(Path(frames["color_path"][frame_row]), frame_number)
-                        state = actions["state"][frame_row].astype(np.float32)
-                        frame: dict[str, Any] = {
-                            image_key: views[cloud_index] if views is not None else raw_rgb,
-                            "action": actions["action_cam"][frame_row].astype(np.float32),
-                            "point_cloud": flat,
-                            "point_cloud_label": packed_labels,
-                            "cer.pose": state[:9],
-                            "cer.width": state[9:10],
-                            "phase": np.asarray([actions["phase"][frame_row]], dtype=np.int64),
-                            "recovery_eligible": np.asarray([bool(actions["recovery_eligible"][frame_row])]),
-                            "task": recipe.task.description,
-                        }
-                        if with_state:
-                            frame["observation.state"] = state
-                        if options.keep_original_views:
-                            frame[f"original.images.{recipe.export.camera_key}"] = raw_rgb
-                        dataset.add_frame(frame)
-                        global_index += 1
-                    dataset.save_episode()
-                    lerobot_episodes += 1
-                per_episode[episode] = len(kept)
-                total_frames += len(kept)
-                logger.info("exported %s: %d frames", episode, len(kept))
-        finally:
-            dataset.finalize()
+        with per_channel_cloud_stats():
+            try:
+                for episode in episodes:
+                    frames = artifacts.load_table(ctx.inputs[f"{episode}/ingest"] / artifacts.FRAMES_TABLE)
+                    actions = artifacts.load_table(ctx.inputs[f"{episode}/actions"] / artifacts.ACTIONS_TABLE)
+                    clouds = artifacts.CloudSequence(ctx.inputs[f"{episode}/canonical"] / artifacts.CLOUDS_FILE)
+                    views_path = ctx.inputs[f"{episode}/canonical"] / artifacts.VIEWS_FILE
+                    views = np.load(views_path)["images"] if views_path.is_file() else None
+                    kept = np.flatnonzero(actions["kept"])
+                    if len(kept) != len(clouds):
+                        raise StageError(f"{episode}: {len(kept)} kept frames but {len(clouds)} clouds")
+                    cloud_of_row = {int(row): i for i, row in enumerate(kept)}
+                    segments = [np.flatnonzero(actions["segment"] == s) for s in np.unique(actions["segment"][kept])]
+                    for rows in segments:  # a long tracking gap splits an episode (recipe filter.long_gap = "split")
+                        for frame_row in rows:
+                            cloud_index = cloud_of_row[int(frame_row)]
+                            frame_number = int(frames["frame_index"][frame_row])
+                            points, labels = clouds[cloud_index]
+                            flat, packed_labels, subsampled = pack_cloud(points, labels, recipe.export.num_points, seed=global_index)
+                            frames_subsampled += int(subsampled)
+                            raw_rgb = read_color(Path(frames["color_path"][frame_row]), frame_number)
+                            state = actions["state"][frame_row].astype(np.float32)
+                            frame: dict[str, Any] = {
+                                image_key: views[cloud_index] if views is not None else raw_rgb,
+                                "action": actions["action_cam"][frame_row].astype(np.float32),
+                                "point_cloud": flat,
+                                "point_cloud_label": packed_labels,
+                                "cer.pose": state[:9],
+                                "cer.width": state[9:10],
+                                "phase": np.asarray([actions["phase"][frame_row]], dtype=np.int64),
+                                "recovery_eligible": np.asarray([bool(actions["recovery_eligible"][frame_row])]),
+                                "task": recipe.task.description,
+                            }
+                            if with_state:
+                                frame["observation.state"] = state
+                            if options.keep_original_views:
+                                frame[f"original.images.{recipe.export.camera_key}"] = raw_rgb
+                            dataset.add_frame(frame)
+                            global_index += 1
+                        dataset.save_episode()
+                        lerobot_episodes += 1
+                    per_episode[episode] = len(kept)
+                    total_frames += len(kept)
+                    logger.info("exported %s: %d frames", episode, len(kept))
+            finally:
+                dataset.finalize()
         ctx.count("episodes", lerobot_episodes)
         ctx.count("frames", total_frames)
         ctx.count("frames_subsampled", frames_subsampled)

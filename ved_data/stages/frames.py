@@ -1,8 +1,9 @@
 """frames: the gripper-aligned frame and raw width per frame, from the 3D hand landmarks.
 
 Opening axis thumb→index, approach axis from the palm towards the grasp point, origin at the
-thumb–index midpoint (docs/conventions.md). Degenerate hands are flagged, never turned into NaN
-poses that downstream code would trust.
+thumb–index midpoint (docs/conventions.md). A degenerate hand (tips coincident, or collinear with
+the palm) is flagged with its reason; its pose is all-NaN and marked invalid, so no downstream
+stage can mistake it for a measurement.
 """
 
 from __future__ import annotations

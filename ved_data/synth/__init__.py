@@ -1,0 +1,39 @@
+"""Deterministic synthetic RGB-D hand demonstrations with exact ground truth.
+
+No real RGB-D recording of a hand doing a tabletop task is available, so the bundled example
+capture and the accuracy benchmarks render one: a smooth-union SDF hand (which MediaPipe
+detects) sphere-traced over a textured tabletop, grasping and moving an object.
+
+    config = SynthEpisodeConfig(seed=0, n_frames=36)
+    episode = render_episode(config)
+    write_episode(episode, Path("raw/episode_000"))
+"""
+
+from ved_data.synth.depth_noise import D415NoiseModel, apply_depth_noise
+from ved_data.synth.episode import (
+    PHASE_NAMES,
+    SynthEpisode,
+    SynthEpisodeConfig,
+    gripper_frame,
+    render_episode,
+)
+from ved_data.synth.render import CameraIntrinsics
+from ved_data.synth.skeleton import HandPose, HandShape, pose_hand
+from ved_data.synth.writer import generate_dataset, load_masks, write_episode
+
+__all__ = [
+    "CameraIntrinsics",
+    "D415NoiseModel",
+    "HandPose",
+    "HandShape",
+    "PHASE_NAMES",
+    "SynthEpisode",
+    "SynthEpisodeConfig",
+    "apply_depth_noise",
+    "generate_dataset",
+    "gripper_frame",
+    "load_masks",
+    "pose_hand",
+    "render_episode",
+    "write_episode",
+]

@@ -31,7 +31,7 @@ STEP_SCALE = 0.9
 """Sphere-tracing step as a fraction of the field value (the field is only a bound)."""
 HIT_EPS = 0.1 * MM
 MAX_STEPS = 64
-LATE_HIT_EPS = 1.0 * MM
+LATE_HIT_EPS = 0.5 * MM
 """A ray still within this of the surface after MAX_STEPS counts as a (grazing) hit."""
 SHADOW_OFFSET = 1.0 * MM
 MESH_SEGMENTS = 16
@@ -316,15 +316,3 @@ def render_frame(
         mask=mask.reshape(h, w),
         hand_depth_m=z_hand.reshape(h, w).astype(np.float32),
     )
-
-
-def hand_surface_along_rays(sdf: HandSDF, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """First hand-surface points (N, 3) along camera rays (N, 3), ignoring the scene.
-
-    Returns (points, found) with found (N,) bool; points are NaN where the ray misses.
-    """
-    z = trace_hand(sdf, dirs)
-    found = np.isfinite(z)
-    scaled = dirs / dirs[:, 2:3]
-    points = np.where(found[:, None], scaled * z[:, None], np.nan)
-    return points, found

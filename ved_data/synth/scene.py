@@ -188,8 +188,8 @@ def albedo(scene: TabletopScene, material: np.ndarray, points_world: np.ndarray)
         v = -s * pts[:, 0] + c * pts[:, 1]
         warp = _sample_texture(scene.noise_texture, u * 0.5, v * 2.0)
         grain = 0.5 + 0.5 * np.sin(2.0 * np.pi * (v * 40.0 + 3.0 * warp))
-        fine = _sample_texture(scene.noise_texture, u * 3.0, v * 12.0)
-        w = np.clip(0.55 * grain**3 + 0.45 * fine, 0.0, 1.0)[:, None]
+        fine = _sample_texture(scene.noise_texture, u * 0.8, v * 14.0)
+        w = np.clip(0.7 * grain**3 + 0.3 * fine, 0.0, 1.0)[:, None]
         out[table] = WOOD_BASE * (1 - w) + WOOD_DARK * w
     wall = material == MATERIAL_WALL
     if wall.any():

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -93,7 +94,7 @@ class FlattenedGroup:
         return FLATTEN * self.capsules.distance(stretched)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class HandSDF:
     """The blended hand + forearm field for one posed skeleton (all in the skeleton's frame).
 
@@ -108,13 +109,21 @@ class HandSDF:
     finger_slices: tuple[slice, ...]
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
-        """(N,) signed distance (m) at (N, 3) points; negative inside the hand."""
-        palm_d = self.palm.distance(points)
-        round_d = self.round.distance(points)
+        """(N,) signed distance (m) at (N, 3) points; negative inside the hand.
+
+        Evaluated in float32 about the field's own centre (half the memory traffic of float64,
+        and centring keeps the expanded squared distances accurate to well under 1 µm).
+        """
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise ValueError(f"points must be (N, 3), got {points.shape}")
+        palm_g, forearm_g, round_set = self._centred
+        local = (points - self.centre).astype(np.float32)
+        palm_d = palm_g.distance(local)
+        round_d = round_set.distance(local)
         palm = round_d[:, 0]
         for j in range(palm_d.shape[1]):
             palm = smooth_min(palm, palm_d[:, j], K_PALM)
-        body = smooth_min(palm, self.forearm.distance(points)[:, 0], K_FOREARM)
+        body = smooth_min(palm, forearm_g.distance(local)[:, 0], K_FOREARM)
         result = None
         for sl in self.finger_slices:
             seg = round_d[:, sl]
@@ -123,7 +132,25 @@ class HandSDF:
                 finger = smooth_min(finger, seg[:, j], K_FINGER_SEGMENTS)
             blended = smooth_min(body, finger, K_FINGER_TO_PALM)
             result = blended if result is None else np.minimum(result, blended)
-        return result
+        return result.astype(np.float64)
+
+    @cached_property
+    def centre(self) -> np.ndarray:
+        """(3,) a point near the hand, the origin of the float32 evaluation."""
+        return self.palm.origin.copy()
+
+    @cached_property
+    def _centred(self) -> tuple["FlattenedGroup", "FlattenedGroup", "CapsuleSet"]:
+        """The three primitive groups shifted to `centre`, in float32."""
+        c = self.centre
+
+        def shift(cs: CapsuleSet) -> CapsuleSet:
+            return CapsuleSet(*(x.astype(np.float32) for x in (cs.a - c, cs.b - c, cs.ra, cs.rb)))
+
+        def shift_group(g: FlattenedGroup) -> FlattenedGroup:
+            return FlattenedGroup(shift(g.capsules), (g.origin - c).astype(np.float32), g.normal.astype(np.float32))
+
+        return shift_group(self.palm), shift_group(self.forearm), shift(self.round)
 
     def primitives(self) -> CapsuleSet:
         """All capsules un-flattened (a superset of the surface, before smooth blending)."""

@@ -1,0 +1,63 @@
+"""Per-channel statistics for the flattened point-cloud features, instead of lerobot's per-element ones.
+
+lerobot computes min/max/mean/std/quantiles for every element of every numeric feature. For a
+flattened N×6 cloud that is ~100k meaningless "dimensions" (element k is whatever point happened
+to land in slot k/6): measured on the example, 37 s of a 63 s export and a 31 MB `stats.json`.
+What a point-cloud policy needs to normalise is per channel (x, y, z, r, g, b) over real points.
+
+So while ved-data saves an episode, lerobot's `compute_episode_stats` is wrapped: every other
+feature gets lerobot's own statistics unchanged; `point_cloud` gets lerobot's `get_feature_stats`
+over the (M, 6) valid points (padding excluded), shape (6,); `point_cloud_label` over all labels,
+shape (1,). The shapes are the same in every episode, so lerobot's aggregation, episode deletion,
+split and merge work on them (tested in tests/test_export.py).
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+from typing import Iterator
+
+import numpy as np
+
+from ved_data.export.lerobot_features import LABEL_PADDING, POINT_CHANNELS
+
+CLOUD_KEY = "point_cloud"
+LABEL_KEY = "point_cloud_label"
+
+
+def cloud_feature_stats(points_flat: np.ndarray, labels: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
+    """Per-channel stats of (T, N*6) clouds over their non-padding points, and of their (T, N) labels."""
+    from lerobot.datasets.compute_stats import get_feature_stats
+
+    points = np.asarray(points_flat, dtype=np.float32).reshape(-1, POINT_CHANNELS)
+    flat_labels = np.asarray(labels).reshape(-1)
+    valid = points[flat_labels != LABEL_PADDING]
+    if len(valid) == 0:
+        valid = np.zeros((1, POINT_CHANNELS), dtype=np.float32)
+    return {
+        CLOUD_KEY: get_feature_stats(valid, axis=0, keepdims=False),
+        LABEL_KEY: get_feature_stats(flat_labels.astype(np.float32)[:, None], axis=0, keepdims=False),
+    }
+
+
+@contextmanager
+def per_channel_cloud_stats() -> Iterator[None]:
+    """Within the block, lerobot's episode statistics treat the cloud features per channel."""
+    from lerobot.datasets import dataset_writer
+
+    original = dataset_writer.compute_episode_stats
+
+    def compute_episode_stats(episode_data: dict, features: dict, *args, **kwargs) -> dict:
+        if CLOUD_KEY not in episode_data or LABEL_KEY not in episode_data:
+            return original(episode_data, features, *args, **kwargs)
+        rest = {k: v for k, v in episode_data.items() if k not in (CLOUD_KEY, LABEL_KEY)}
+        rest_features = {k: v for k, v in features.items() if k not in (CLOUD_KEY, LABEL_KEY)}
+        stats = original(rest, rest_features, *args, **kwargs)
+        stats.update(cloud_feature_stats(np.asarray(episode_data[CLOUD_KEY]), np.asarray(episode_data[LABEL_KEY])))
+        return stats
+
+    dataset_writer.compute_episode_stats = compute_episode_stats
+    try:
+        yield
+    finally:
+        dataset_writer.compute_episode_stats = original

@@ -1,0 +1,84 @@
+"""hands: 2-D hand landmarks per frame (MediaPipe, VIDEO mode) lifted to metric 3-D with depth.
+
+Missed frames are flagged (`no_hand`, `other_hand_only`, `depth_missing`, `fit_residual_high`),
+never invented; the `two_hands` flag is informational (the acting hand is still picked). The
+counters in the manifest say how many frames each reason hit, and `ved-data status` shows them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ved_data import artifacts
+from ved_data.capture import CaptureMeta, read_color, read_depth_raw
+from ved_data.perception.hand_model import require_hand_model
+from ved_data.perception.landmarks import FrameFlag, HandLandmarkerConfig, detect_episode_landmarks
+from ved_data.perception.lifting import LiftConfig, lift_episode
+from ved_data.recipe import Recipe
+from ved_data.stages.base import RunOptions, Stage, StageContext
+
+
+def landmarker_config(recipe: Recipe) -> HandLandmarkerConfig:
+    return HandLandmarkerConfig(**recipe.hands)
+
+
+def lift_config(recipe: Recipe) -> LiftConfig:
+    return LiftConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in recipe.lifting.items()})
+
+
+def _jsonable(config: Any) -> dict[str, Any]:
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(config).items()}
+
+
+class HandsStage(Stage):
+    name = "hands"
+    version = 1
+    depends_on = ("ingest",)
+
+    def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
+        landmarker = _jsonable(landmarker_config(recipe))
+        landmarker.pop("model_path", None)  # a machine-local path; the bundle itself is checksum-pinned
+        return {"landmarker": landmarker, "lifting": _jsonable(lift_config(recipe))}
+
+    def run(self, ctx: StageContext) -> None:
+        meta = CaptureMeta.model_validate_json((ctx.inputs["ingest"] / artifacts.CAPTURE_COPY).read_text())
+        frames = artifacts.load_table(ctx.inputs["ingest"] / artifacts.FRAMES_TABLE)
+        indices = frames["frame_index"]
+        config = landmarker_config(ctx.recipe)
+        config.model_path = require_hand_model(config.model_path)
+        colors = (read_color(Path(p), int(i)) for p, i in zip(frames["color_path"], indices))
+        landmarks = detect_episode_landmarks(colors, meta.fps, config)
+        depths = (
+            read_depth_raw(Path(p), int(i)).astype(np.float32) * np.float32(meta.depth_scale)
+            for p, i in zip(frames["depth_path"], indices)
+        )
+        camera = meta.camera
+        lifted = lift_episode(landmarks, depths, (camera.fx, camera.fy, camera.cx, camera.cy), lift_config(ctx.recipe))
+        artifacts.write_table(
+            ctx.output / artifacts.LANDMARKS_TABLE,
+            {
+                "frame_index": indices,
+                "valid": lifted.valid,
+                "flag": lifted.flag.astype(np.uint8),
+                "confidence": landmarks.confidence.astype(np.float32),
+                "handedness": landmarks.handedness.astype(str),
+                "num_hands": landmarks.num_hands.astype(np.int8),
+                "landmarks_px": landmarks.landmarks_px.astype(np.float32),
+                "world_landmarks": landmarks.world_landmarks.astype(np.float32),
+                "landmarks_cam": lifted.landmarks_cam.astype(np.float32),
+                "fit_residual": lifted.residual_m.astype(np.float32),
+                "fit_inliers": lifted.num_inliers.astype(np.int16),
+            },
+            metadata={"acting_hand": landmarks.hand, "source": landmarks.source},
+        )
+        ctx.count("frames", len(indices))
+        ctx.count("valid_frames", int(lifted.valid.sum()))
+        for member in FrameFlag:
+            if member.value:
+                hits = int(((lifted.flag & member.value) > 0).sum())
+                if hits:
+                    ctx.count(f"flagged_{member.name.lower()}", hits)

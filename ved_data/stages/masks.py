@@ -1,0 +1,85 @@
+"""masks: the embodiment (hand + forearm) mask per frame, dilated, stored compactly.
+
+Seeded at the 3-D landmarks and grown over depth-continuous pixels, bounded near the hand's
+skeleton so a grasped object is not swallowed, and followed along the forearm (see
+`ved_data.perception.masks`). A frame whose 3-D fit was rejected still has its 2-D landmarks, and
+gets its mask from them. A frame with no landmarks at all takes the union of the nearest masks
+before and after it (within `MAX_BORROW_FRAMES`), because the actions stage may fill its pose
+over the gap and the hand must not stay in that frame's cloud; beyond that it stays empty.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ved_data import artifacts
+from ved_data.capture import CaptureMeta, read_depth_raw
+from ved_data.perception.masks import MaskConfig, embodiment_mask
+from ved_data.recipe import Recipe
+from ved_data.stages.base import RunOptions, Stage, StageContext
+
+
+MAX_BORROW_FRAMES = 5
+
+
+def borrow_neighbour_masks(masks: np.ndarray, measured: np.ndarray, max_frames: int) -> np.ndarray:
+    """Fill (in place) each unmeasured frame with the union of the nearest measured masks before and
+    after it that lie within `max_frames`; returns which frames were filled.
+
+    masks: (T, H, W) bool; measured: (T,) bool.
+    """
+    t = len(measured)
+    index = np.arange(t)
+    prev = np.where(measured, index, -1)
+    prev = np.maximum.accumulate(prev)
+    nxt = np.where(measured, index, t)
+    nxt = np.minimum.accumulate(nxt[::-1])[::-1]
+    filled = np.zeros(t, dtype=bool)
+    for row in np.flatnonzero(~measured):
+        sources = [s for s in (prev[row], nxt[row]) if 0 <= s < t and abs(s - row) <= max_frames]
+        if sources:
+            masks[row] = np.logical_or.reduce([masks[s] for s in sources])
+            filled[row] = True
+    return filled
+
+
+def mask_config(recipe: Recipe) -> MaskConfig:
+    return MaskConfig(**recipe.masks)
+
+
+class MasksStage(Stage):
+    name = "masks"
+    version = 2
+    depends_on = ("ingest", "hands")
+
+    def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
+        return dataclasses.asdict(mask_config(recipe))
+
+    def run(self, ctx: StageContext) -> None:
+        meta = CaptureMeta.model_validate_json((ctx.inputs["ingest"] / artifacts.CAPTURE_COPY).read_text())
+        frames = artifacts.load_table(ctx.inputs["ingest"] / artifacts.FRAMES_TABLE)
+        hands = artifacts.load_table(ctx.inputs["hands"] / artifacts.LANDMARKS_TABLE)
+        camera = meta.camera
+        K = (camera.fx, camera.fy, camera.cx, camera.cy)
+        config = mask_config(ctx.recipe)
+        masks = np.zeros((len(frames["frame_index"]), camera.height, camera.width), dtype=bool)
+        methods: Counter = Counter()
+        has_landmarks = np.isfinite(hands["landmarks_px"]).all(axis=2).any(axis=1)
+        for row, (path, index) in enumerate(zip(frames["depth_path"], frames["frame_index"])):
+            if not has_landmarks[row]:
+                continue
+            depth = read_depth_raw(Path(path), int(index)).astype(np.float32) * np.float32(meta.depth_scale)
+            masks[row], info = embodiment_mask(depth, hands["landmarks_px"][row], hands["landmarks_cam"][row], K, config)
+            methods[info.method] += 1
+        borrowed = borrow_neighbour_masks(masks, has_landmarks, MAX_BORROW_FRAMES)
+        methods["borrowed_from_neighbours"] = int(borrowed.sum())
+        methods["empty"] = int((~has_landmarks & ~borrowed).sum())
+        artifacts.write_masks(ctx.output / artifacts.MASKS_FILE, masks)
+        for method, count in methods.items():
+            ctx.count(f"mask_{method}", count)
+        ctx.count("mask_px_mean", int(masks.sum() / max(1, int(masks.any(axis=(1, 2)).sum()))))
