@@ -64,3 +64,16 @@ def tree_fingerprint(root: Path) -> dict[str, tuple[int, int, str]]:
             stat = path.stat()
             out[str(path.relative_to(root))] = (stat.st_size, stat.st_mtime_ns, hashlib.sha256(path.read_bytes()).hexdigest())
     return out
+
+
+@pytest.fixture(scope="session")
+def example_build(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """The bundled example run through the whole pipeline once per test session (real components)."""
+    from ved_data import api
+    from ved_data.stages.base import RunOptions
+
+    workspace = tmp_path_factory.mktemp("example-ws")
+    raw_before = tree_fingerprint(EXAMPLE_RAW)
+    ingest_report = api.ingest(EXAMPLE_RAW, "pour_balls", workspace)
+    result = api.canonicalize(workspace, RunOptions(cer_design="gripper"))
+    return {"workspace": workspace, "ingest": ingest_report, "result": result, "raw_before": raw_before}

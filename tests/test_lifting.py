@@ -248,3 +248,27 @@ def test_bad_inputs_raise_clear_errors():
         lift_landmarks(pixels[:5], world, exact, K)
     with pytest.raises(VedError, match="depth"):
         lift_landmarks(pixels, world, (exact * 1000).astype(np.uint16), K)
+
+
+def test_world_landmarks_of_an_average_size_hand_are_rescaled():
+    """MediaPipe's world landmarks follow an average hand; measured 0.73-0.80x on an adult one."""
+    joints, world, pixels, exact, _, rng = scene(seed=6)
+    small = world * 0.78
+    spoiled = spoil(exact, rng)
+    scaled = lift_landmarks(pixels, small, spoiled, K)
+    rigid = lift_landmarks(pixels, small, spoiled, K, LiftConfig(estimate_scale=False))
+    assert scaled.valid and scaled.scale == pytest.approx(1 / 0.78, rel=0.05)
+    error_scaled = np.linalg.norm(scaled.joints_cam - joints, axis=1)
+    error_rigid = np.linalg.norm(rigid.joints_cam - joints, axis=1)
+    assert np.median(error_scaled) < 0.006 and np.median(error_rigid) > 1.5 * np.median(error_scaled)
+
+
+def test_measured_fingertip_wins_over_a_wrong_model_thumb():
+    """MediaPipe's 3D thumb is often centimetres off in depth; a measured thumb tip that keeps the
+    thumb's bone length is kept, so the grasp point stays right."""
+    joints, world, pixels, exact, _, rng = scene(seed=7)
+    wrong = world.copy()
+    wrong[3:5] += [0.0, 0.0, -0.05]                       # thumb IP and tip 5 cm off in depth
+    result = lift_landmarks(pixels, wrong, spoil(exact, rng), K)
+    assert result.valid and not result.inliers[4]
+    assert np.linalg.norm(result.landmarks_cam[4] - surface_truth(joints)[4]) < 0.006

@@ -99,8 +99,9 @@ def test_real_sr305_mask_covers_hand_and_forearm_not_body(name, tmp_path):
     assert cv2.imwrite(str(tmp_path / f"{name.replace('/', '_')}_mask.png"), picture)
 
 
-def test_without_the_forearm_length_bound_the_body_is_swallowed():
-    """Frame 30: the arm runs in depth straight into the body; only the cone's length stops it."""
+def test_a_wide_open_forearm_cone_would_swallow_the_body():
+    """Frame 30: the arm runs, depth-continuous, straight back into the body; only the forearm
+    cone keeps the fill off it (a cone flaring 2 m per m, with no length limit, does not)."""
     placed = SR305_FRAMES["20210326-230536/30"][0]
     depth = load_sr305("20210326-230536/30")
     pixels, points = hand_placed_landmarks(depth, placed)
@@ -258,3 +259,41 @@ def test_encode_decode_round_trip_and_size():
         decode_masks(b"nope" + data[4:])
     with pytest.raises(VedError):
         encode_masks(masks.astype(np.uint8))
+
+
+# ----------------------------------------------------------------------------- backends
+
+
+def test_precomputed_mask_backend_round_trips_pngs(box_scene, tmp_path):
+    from ved_data.perception.backends import get_mask_backend, write_mask_pngs
+
+    joints, depth, _ = box_scene
+    pixels = project(joints, K)
+    depth_backend = get_mask_backend("depth_region")
+    made, info = depth_backend.mask(0, depth, pixels, joints, K)
+    assert depth_backend.name == "depth_region" and info.method == "depth_region"
+    masks = np.stack([made, ~made, np.zeros_like(made)])
+    paths = write_mask_pngs(masks, tmp_path / "masks", frame_indices=[5, 6, 7])
+    assert [p.name for p in paths] == ["000005.png", "000006.png", "000007.png"]
+    backend = get_mask_backend("precomputed", folder=tmp_path / "masks")
+    for index, expected in zip([5, 6, 7], masks):
+        loaded, loaded_info = backend.mask(index, depth, pixels, joints, K)
+        assert np.array_equal(loaded, expected) and loaded_info.method == "precomputed"
+    grown, _ = get_mask_backend("precomputed", folder=tmp_path / "masks", dilation_px=10).mask(5, depth)
+    assert grown.sum() > made.sum()
+    with pytest.raises(VedError, match="frame 8"):
+        backend.mask(8, depth)
+
+
+def test_mask_registry_errors_are_clear(tmp_path):
+    from ved_data.errors import BackendUnavailableError
+    from ved_data.perception.backends import get_mask_backend
+
+    with pytest.raises(VedError, match="unknown mask backend 'segformer'; available: depth_region, precomputed, sam2"):
+        get_mask_backend("segformer")
+    with pytest.raises(BackendUnavailableError, match="sam2"):           # not installed here
+        get_mask_backend("sam2", checkpoint=tmp_path / "sam2.pt", model_cfg="configs/sam2.1/sam2.1_hiera_s.yaml")
+    with pytest.raises(VedError, match="not found"):
+        get_mask_backend("precomputed", folder=tmp_path / "missing")
+    with pytest.raises(VedError, match="bad options"):
+        get_mask_backend("depth_region", dilation=3)

@@ -1,6 +1,7 @@
 """The whole pipeline on the bundled example: real MediaPipe, real depth, a real LeRobot dataset.
 
-One workspace is built for the module (ingest + canonicalize of examples/raw), then each test
+One workspace is built per session (`example_build` in conftest: ingest + canonicalize of
+examples/raw), then each test
 checks one promise: the dataset loads with LeRobot and yields 20-step action chunks, frame counts
 match the valid frames, re-runs are cached, and a changed voxel size re-runs only what it must.
 """
@@ -20,20 +21,6 @@ from ved_data.export.lerobot_features import LABEL_CER, LABEL_SCENE, unpack_clou
 from ved_data.stages.base import RunOptions
 
 
-@pytest.fixture(scope="module")
-def built(tmp_path_factory: pytest.TempPathFactory) -> dict:
-    workspace = tmp_path_factory.mktemp("ws")
-    raw_before = tree_fingerprint(EXAMPLE_RAW)
-    ingest_report = api.ingest(EXAMPLE_RAW, "pour_balls", workspace)
-    result = api.canonicalize(workspace, RunOptions(cer_design="gripper"))
-    return {
-        "workspace": workspace,
-        "ingest": ingest_report,
-        "result": result,
-        "raw_before": raw_before,
-    }
-
-
 def _kept_frames(report) -> dict[str, int]:
     """Frames the actions stage kept (tracked span) per episode, read from its artifacts."""
     return {
@@ -43,21 +30,21 @@ def _kept_frames(report) -> dict[str, int]:
     }
 
 
-def test_first_run_runs_every_stage_once_per_episode(built: dict) -> None:
+def test_first_run_runs_every_stage_once_per_episode(example_build: dict) -> None:
     episodes = len(discover_episodes(EXAMPLE_RAW))
     assert episodes >= 2
-    ran = built["ingest"].executions()
+    ran = example_build["ingest"].executions()
     assert all(ran[s] == episodes for s in ("ingest", "hands", "masks", "frames", "actions")), ran
-    ran = built["result"].report.executions()
+    ran = example_build["result"].report.executions()
     assert ran["canonical"] == episodes and ran["export"] == 1
-    assert built["result"].report.failures() == []
+    assert example_build["result"].report.failures() == []
 
 
-def test_dataset_loads_with_lerobot_and_yields_action_chunks(built: dict) -> None:
+def test_dataset_loads_with_lerobot_and_yields_action_chunks(example_build: dict) -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    summary = built["result"].summary
-    path = built["result"].dataset_path
+    summary = example_build["result"].summary
+    path = example_build["result"].dataset_path
     fps = summary["fps"]
     dataset = LeRobotDataset(summary["repo_id"], root=path, delta_timestamps={"action": [i / fps for i in range(20)]})
     assert dataset.num_episodes == summary["episodes"]
@@ -75,19 +62,19 @@ def test_dataset_loads_with_lerobot_and_yields_action_chunks(built: dict) -> Non
     assert provenance["camera"]["fx"] > 0 and provenance["workspace_crop"]["min"] == [-0.5, -0.6, 0.3]
 
 
-def test_dataset_frames_equal_the_valid_frames_of_the_capture(built: dict) -> None:
+def test_dataset_frames_equal_the_valid_frames_of_the_capture(example_build: dict) -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    kept = _kept_frames(built["result"].report)
-    summary = built["result"].summary
-    dataset = LeRobotDataset(summary["repo_id"], root=built["result"].dataset_path)
+    kept = _kept_frames(example_build["result"].report)
+    summary = example_build["result"].summary
+    dataset = LeRobotDataset(summary["repo_id"], root=example_build["result"].dataset_path)
     assert len(dataset) == sum(kept.values()) == summary["frames"]
     raw_frames = sum(len(list((ep / "color").iterdir())) for ep in discover_episodes(EXAMPLE_RAW))
     assert sum(kept.values()) >= 0.9 * raw_frames, "the hand should be tracked in nearly every example frame"
 
 
-def test_rerun_runs_no_stage(built: dict) -> None:
-    workspace = built["workspace"]
+def test_rerun_runs_no_stage(example_build: dict) -> None:
+    workspace = example_build["workspace"]
     again = api.ingest(EXAMPLE_RAW, "pour_balls", workspace)
     assert sum(again.executions().values()) == 0
     again = api.canonicalize(workspace, RunOptions(cer_design="gripper"))
@@ -95,8 +82,8 @@ def test_rerun_runs_no_stage(built: dict) -> None:
     assert all(row.state == "done" for row in api.status(workspace))
 
 
-def test_changing_voxel_size_reruns_only_canonical_and_export(built: dict) -> None:
-    workspace = built["workspace"]
+def test_changing_voxel_size_reruns_only_canonical_and_export(example_build: dict) -> None:
+    workspace = example_build["workspace"]
     episodes = len(discover_episodes(EXAMPLE_RAW))
     changed = api.canonicalize(workspace, RunOptions(cer_design="gripper"), overrides=["cloud.voxel_size=0.01"])
     assert dict(changed.report.executions()) == {"canonical": episodes, "export": 1}
@@ -105,5 +92,5 @@ def test_changing_voxel_size_reruns_only_canonical_and_export(built: dict) -> No
     assert sum(back.report.executions().values()) == 0
 
 
-def test_raw_data_is_never_written(built: dict) -> None:
-    assert tree_fingerprint(EXAMPLE_RAW) == built["raw_before"]
+def test_raw_data_is_never_written(example_build: dict) -> None:
+    assert tree_fingerprint(EXAMPLE_RAW) == example_build["raw_before"]

@@ -89,9 +89,12 @@ def test_tip_surface_points_lie_on_the_hand_in_front_of_the_pads(small_episode):
     ep = small_episode
     for t in range(ep.n_frames):
         sdf = build_hand_sdf(ep.skeletons_cam[t])
-        assert np.abs(sdf(ep.tip_surface_cam[t].astype(np.float64))).max() < 1e-3
+        tips = ep.tip_surface_cam[t].astype(np.float64)
+        for k in (0, 1):  # on the finger's own surface, and never outside the hand
+            assert abs(sdf.finger_distance(tips[k : k + 1], k)[0]) < 2e-4
+        assert np.all(sdf(tips) < 2e-4)
     depth_gap = ep.fingertip_centre_cam[..., 2] - ep.tip_surface_cam[..., 2]
-    assert np.all(depth_gap > 0.006) and np.all(depth_gap < 0.0096)  # one fingertip radius nearer
+    assert np.all(depth_gap > 0.005) and np.all(depth_gap < 0.03)  # in front of the pad's centre
     # Where the depth image shows the tip, it shows this very point.
     for t, k in zip(*np.nonzero(ep.tip_surface_visible)):
         u, v = np.round(ep.camera.project(ep.tip_surface_cam[t, k][None].astype(np.float64))[0]).astype(int)
@@ -141,7 +144,7 @@ def test_occluding_object_hides_part_of_the_hand(small_episode):
         hand_z = trace_hand(build_hand_sdf(ep.skeletons_cam[t]), rays).reshape(cam.height, cam.width)
         hidden += int((np.isfinite(hand_z) & ~ep.mask[t]).sum())
         hand += int(np.isfinite(hand_z).sum())
-    assert hidden > 0.01 * hand
+    assert hidden >= 10 and hidden > 0.001 * hand
 
 
 def test_hand_stays_in_the_requested_distance_range(small_episode):

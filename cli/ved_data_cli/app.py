@@ -22,8 +22,8 @@ from ved_data.errors import VedError
 from ved_data.workspace import DEFAULT_WORKSPACE, Workspace
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="Raw human RGB-D demonstrations → embodiment-canonicalized LeRobot datasets.")
-console = Console(stderr=True)
-out = Console()
+console = Console(stderr=True, soft_wrap=True)
+out = Console(soft_wrap=True)
 logger = logging.getLogger("ved_data.cli")
 
 WorkspaceOpt = typer.Option(DEFAULT_WORKSPACE, "--workspace", "-w", help="Folder for stage artifacts (cache).")
@@ -155,6 +155,26 @@ def clean(
 
     removed = api.clean(workspace, stage)
     out.print(f"removed {len(removed)} artifact folder(s) for stages {', '.join(api.downstream_stages(stage))}")
+
+
+# Commands that live in their own modules; each defines `register(app)` (kept small and separate).
+COMMAND_MODULES = ("bench_cmd", "view_cmd", "push_cmd", "augment_cmd", "diagnose_cmd")
+
+
+def _register_command_modules() -> None:
+    import importlib
+
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(f"ved_data_cli.{name}")
+        except ModuleNotFoundError as error:
+            if error.name == f"ved_data_cli.{name}":
+                continue
+            raise
+        module.register(app)
+
+
+_register_command_modules()
 
 
 def _human_bytes(size: int) -> str:

@@ -14,7 +14,8 @@ depth method that needs only the landmarks we already have:
 2. **What is connected to it (depth continuity).** ``cv2.floodFill`` on the float depth image,
    4-connected, neighbour steps below ``depth_step_m``, from seeds at the landmark pixels whose
    depth agrees with the 3D landmark, never entering disallowed pixels. A body or wall behind
-   the hand is separated by its depth jump, not by the bound.
+   the hand is separated by its depth jump, not by the bound. (A first, unbounded fill finds the
+   pixels reachable at all, so the 3D bound is only evaluated on those.)
 3. **Margin.** The region is dilated with a ``dilation_px`` x ``dilation_px`` square kernel
    (:data:`MASK_DILATION_PX` = 10, the paper's "kernel size of 10"), which also covers the
    flying pixels and holes on the silhouette.
@@ -241,6 +242,18 @@ def _seed_pixels(depth: np.ndarray, allowed: np.ndarray, landmarks_px: np.ndarra
     return np.stack([cols_c[pick, best[ok]], rows_c[pick, best[ok]]], axis=1)
 
 
+def _flood(depth: np.ndarray, passable: np.ndarray, seeds: np.ndarray, step_m: float) -> np.ndarray:
+    """``(H, W)`` bool: pixels reached from ``seeds`` over 4-neighbour depth steps below ``step_m``
+    without leaving ``passable`` (``cv2.floodFill`` on the float depth, mask-only)."""
+    fill_mask = np.ones((depth.shape[0] + 2, depth.shape[1] + 2), dtype=np.uint8)
+    fill_mask[1:-1, 1:-1] = (~passable).astype(np.uint8)      # non-zero = barrier for floodFill
+    flags = 4 | cv2.FLOODFILL_MASK_ONLY | (255 << 8)
+    for x, y in seeds:                                         # a few seeds; each fill runs in C
+        if fill_mask[y + 1, x + 1] == 0:
+            cv2.floodFill(depth, fill_mask, (int(x), int(y)), 0, float(step_m), float(step_m), flags)
+    return fill_mask[1:-1, 1:-1] == 255
+
+
 def _dilate(mask: np.ndarray, size: int) -> np.ndarray:
     if size <= 1:
         return mask
@@ -288,21 +301,21 @@ def embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam
         return np.zeros(depth.shape, dtype=bool), MaskInfo("empty", 0, 0, 0, None)
 
     valid = (depth > config.min_depth_m) & (depth < config.max_depth_m)
-    allowed, axis = _allowed_pixels(depth, valid, landmarks_cam, k, config)
+    # Pass 1, unbounded: which pixels are depth-connected to any seed at all. Only those can be
+    # reached, so the (costlier) 3D bound is evaluated on them alone.
+    coarse_seeds = _seed_pixels(depth, valid, landmarks_px, landmarks_cam, config)
+    if coarse_seeds.shape[0] == 0:
+        mask = _landmark_hull_mask(depth.shape, landmarks_px, config)
+        logger.debug("mask: no landmark pixel had consistent depth; falling back to the landmark hull")
+        return mask, MaskInfo("landmark_hull", 0, 0, int(mask.sum()), forearm_axis(landmarks_cam))
+    reachable = _flood(depth, valid, coarse_seeds, config.depth_step_m)
+    # Pass 2, bounded: the same fill, barred from pixels outside the hand/forearm bound.
+    allowed, axis = _allowed_pixels(depth, reachable, landmarks_cam, k, config)
     seeds = _seed_pixels(depth, allowed, landmarks_px, landmarks_cam, config)
     if seeds.shape[0] == 0:
         mask = _landmark_hull_mask(depth.shape, landmarks_px, config)
-        logger.debug("mask: no landmark pixel had consistent depth; falling back to the landmark hull")
         return mask, MaskInfo("landmark_hull", 0, 0, int(mask.sum()), axis)
-
-    fill_mask = np.ones((depth.shape[0] + 2, depth.shape[1] + 2), dtype=np.uint8)
-    fill_mask[1:-1, 1:-1] = (~allowed).astype(np.uint8)      # non-zero = barrier for floodFill
-    flags = 4 | cv2.FLOODFILL_MASK_ONLY | (255 << 8)
-    step = float(config.depth_step_m)
-    for x, y in seeds:                                        # a few seeds; each fill runs in C
-        if fill_mask[y + 1, x + 1] == 0:
-            cv2.floodFill(depth, fill_mask, (int(x), int(y)), 0, step, step, flags)
-    region = fill_mask[1:-1, 1:-1] == 255
+    region = _flood(depth, allowed, seeds, config.depth_step_m)
     mask = _dilate(region, config.dilation_px)
     info = MaskInfo("depth_region", int(seeds.shape[0]), int(region.sum()), int(mask.sum()), axis)
     return mask, info

@@ -20,6 +20,7 @@ from ved_data import __version__, artifacts
 from ved_data.capture import CaptureMeta, read_color
 from ved_data.errors import StageError
 from ved_data.export.cloud_stats import per_channel_cloud_stats
+from ved_data.native_output import captured_native_output
 from ved_data.export.lerobot_features import ACTION_NAMES, dataset_features, pack_cloud
 from ved_data.recipe import Recipe
 from ved_data.stages.base import RunOptions, Stage, StageContext
@@ -83,7 +84,7 @@ class ExportStage(Stage):
         per_episode: dict[str, int] = {}
         global_index = 0
         lerobot_episodes = 0
-        with per_channel_cloud_stats():
+        with per_channel_cloud_stats(), captured_native_output("lerobot export"):
             try:
                 for episode in episodes:
                     frames = artifacts.load_table(ctx.inputs[f"{episode}/ingest"] / artifacts.FRAMES_TABLE)

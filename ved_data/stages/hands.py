@@ -15,15 +15,37 @@ import numpy as np
 
 from ved_data import artifacts
 from ved_data.capture import CaptureMeta, read_color, read_depth_raw
+from ved_data.native_output import captured_native_output
 from ved_data.perception.hand_model import require_hand_model
-from ved_data.perception.landmarks import FrameFlag, HandLandmarkerConfig, detect_episode_landmarks
+from ved_data.perception.backends import get_landmark_backend
+from ved_data.perception.landmarks import FrameFlag, HandLandmarkerConfig
 from ved_data.perception.lifting import LiftConfig, lift_episode
 from ved_data.recipe import Recipe
 from ved_data.stages.base import RunOptions, Stage, StageContext
 
 
+DEFAULT_LANDMARK_BACKEND = "mediapipe"
+
+
+def landmark_backend_settings(recipe: Recipe) -> tuple[str, dict[str, Any]]:
+    """(backend name, its options) from the recipe's `[hands]` section (`backend` defaults to mediapipe)."""
+    options = dict(recipe.hands)
+    return options.pop("backend", DEFAULT_LANDMARK_BACKEND), options
+
+
 def landmarker_config(recipe: Recipe) -> HandLandmarkerConfig:
-    return HandLandmarkerConfig(**recipe.hands)
+    name, options = landmark_backend_settings(recipe)
+    return HandLandmarkerConfig(**options) if name == DEFAULT_LANDMARK_BACKEND else HandLandmarkerConfig()
+
+
+def make_landmark_backend(recipe: Recipe, episode: str):
+    """The configured landmark backend; string options may name the episode as `{episode}`."""
+    name, options = landmark_backend_settings(recipe)
+    if name == DEFAULT_LANDMARK_BACKEND:
+        config = HandLandmarkerConfig(**options)
+        config.model_path = require_hand_model(config.model_path)
+        return get_landmark_backend(name, config=config)
+    return get_landmark_backend(name, **{k: v.format(episode=episode) if isinstance(v, str) else v for k, v in options.items()})
 
 
 def lift_config(recipe: Recipe) -> LiftConfig:
@@ -40,18 +62,20 @@ class HandsStage(Stage):
     depends_on = ("ingest",)
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
-        landmarker = _jsonable(landmarker_config(recipe))
-        landmarker.pop("model_path", None)  # a machine-local path; the bundle itself is checksum-pinned
-        return {"landmarker": landmarker, "lifting": _jsonable(lift_config(recipe))}
+        name, backend_options = landmark_backend_settings(recipe)
+        if name == DEFAULT_LANDMARK_BACKEND:
+            backend_options = _jsonable(landmarker_config(recipe))
+            backend_options.pop("model_path", None)  # a machine-local path; the bundle itself is checksum-pinned
+        return {"backend": name, "landmarker": backend_options, "lifting": _jsonable(lift_config(recipe))}
 
     def run(self, ctx: StageContext) -> None:
         meta = CaptureMeta.model_validate_json((ctx.inputs["ingest"] / artifacts.CAPTURE_COPY).read_text())
         frames = artifacts.load_table(ctx.inputs["ingest"] / artifacts.FRAMES_TABLE)
         indices = frames["frame_index"]
-        config = landmarker_config(ctx.recipe)
-        config.model_path = require_hand_model(config.model_path)
-        colors = (read_color(Path(p), int(i)) for p, i in zip(frames["color_path"], indices))
-        landmarks = detect_episode_landmarks(colors, meta.fps, config)
+        backend = make_landmark_backend(ctx.recipe, ctx.episode.name if ctx.episode else "")
+        colors = [read_color(Path(p), int(i)) for p, i in zip(frames["color_path"], indices)]
+        with captured_native_output(backend.name):
+            landmarks = backend.detect(colors, meta.fps, episode=ctx.episode.name if ctx.episode else None)
         depths = (
             read_depth_raw(Path(p), int(i)).astype(np.float32) * np.float32(meta.depth_scale)
             for p, i in zip(frames["depth_path"], indices)

@@ -19,7 +19,8 @@ import numpy as np
 
 from ved_data import artifacts
 from ved_data.capture import CaptureMeta, read_depth_raw
-from ved_data.perception.masks import MaskConfig, embodiment_mask
+from ved_data.perception.backends import get_mask_backend
+from ved_data.perception.masks import MaskConfig
 from ved_data.recipe import Recipe
 from ved_data.stages.base import RunOptions, Stage, StageContext
 
@@ -48,8 +49,21 @@ def borrow_neighbour_masks(masks: np.ndarray, measured: np.ndarray, max_frames: 
     return filled
 
 
-def mask_config(recipe: Recipe) -> MaskConfig:
-    return MaskConfig(**recipe.masks)
+DEFAULT_MASK_BACKEND = "depth_region"
+
+
+def mask_backend_settings(recipe: Recipe) -> tuple[str, dict[str, Any]]:
+    """(backend name, its options) from the recipe's `[masks]` section (`backend` defaults to depth_region)."""
+    options = dict(recipe.masks)
+    return options.pop("backend", DEFAULT_MASK_BACKEND), options
+
+
+def make_mask_backend(recipe: Recipe, episode: str):
+    """The configured mask backend; string options may name the episode as `{episode}`."""
+    name, options = mask_backend_settings(recipe)
+    if name == DEFAULT_MASK_BACKEND:
+        return get_mask_backend(name, config=MaskConfig(**options))
+    return get_mask_backend(name, **{k: v.format(episode=episode) if isinstance(v, str) else v for k, v in options.items()})
 
 
 class MasksStage(Stage):
@@ -58,7 +72,10 @@ class MasksStage(Stage):
     depends_on = ("ingest", "hands")
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
-        return dataclasses.asdict(mask_config(recipe))
+        name, backend_options = mask_backend_settings(recipe)
+        if name == DEFAULT_MASK_BACKEND:
+            backend_options = dataclasses.asdict(MaskConfig(**backend_options))
+        return {"backend": name, "options": backend_options}
 
     def run(self, ctx: StageContext) -> None:
         meta = CaptureMeta.model_validate_json((ctx.inputs["ingest"] / artifacts.CAPTURE_COPY).read_text())
@@ -66,19 +83,21 @@ class MasksStage(Stage):
         hands = artifacts.load_table(ctx.inputs["hands"] / artifacts.LANDMARKS_TABLE)
         camera = meta.camera
         K = (camera.fx, camera.fy, camera.cx, camera.cy)
-        config = mask_config(ctx.recipe)
+        backend = make_mask_backend(ctx.recipe, ctx.episode.name if ctx.episode else "")
+        needs_landmarks = backend.name != "precomputed"
         masks = np.zeros((len(frames["frame_index"]), camera.height, camera.width), dtype=bool)
         methods: Counter = Counter()
         has_landmarks = np.isfinite(hands["landmarks_px"]).all(axis=2).any(axis=1)
         for row, (path, index) in enumerate(zip(frames["depth_path"], frames["frame_index"])):
-            if not has_landmarks[row]:
+            if needs_landmarks and not has_landmarks[row]:
                 continue
             depth = read_depth_raw(Path(path), int(index)).astype(np.float32) * np.float32(meta.depth_scale)
-            masks[row], info = embodiment_mask(depth, hands["landmarks_px"][row], hands["landmarks_cam"][row], K, config)
+            masks[row], info = backend.mask(int(index), depth, hands["landmarks_px"][row], hands["landmarks_cam"][row], K)
             methods[info.method] += 1
-        borrowed = borrow_neighbour_masks(masks, has_landmarks, MAX_BORROW_FRAMES)
+        measured = has_landmarks if needs_landmarks else np.ones_like(has_landmarks)
+        borrowed = borrow_neighbour_masks(masks, measured, MAX_BORROW_FRAMES)
         methods["borrowed_from_neighbours"] = int(borrowed.sum())
-        methods["empty"] = int((~has_landmarks & ~borrowed).sum())
+        methods["empty"] = int((~measured & ~borrowed).sum())
         artifacts.write_masks(ctx.output / artifacts.MASKS_FILE, masks)
         for method, count in methods.items():
             ctx.count(f"mask_{method}", count)

@@ -25,8 +25,8 @@ import numpy as np
 
 from ved_data.synth import scene as scene_mod
 from ved_data.synth.depth_noise import D415NoiseModel, apply_depth_noise
-from ved_data.synth.render import CameraIntrinsics, Lighting, render_frame
-from ved_data.synth.sdf_hand import FLATTEN, build_hand_sdf
+from ved_data.synth.render import CameraIntrinsics, Lighting, render_frame, sphere_trace
+from ved_data.synth.sdf_hand import FLATTEN, HandSDF, build_hand_sdf
 from ved_data.synth.skeleton import (
     FINGER_KEYPOINTS,
     INDEX_TIP,
@@ -408,19 +408,29 @@ def keypoint_visibility(keypoints_cam: np.ndarray, keypoints_2d: np.ndarray, dep
     return ok.any(axis=1)
 
 
-def tip_surface_points(fingertip_centres: np.ndarray, tip_radii: np.ndarray) -> np.ndarray:
+TIP_TRACE_START = 0.05
+"""Tip-surface rays start this far from the camera (m): always outside the hand."""
+
+
+def tip_surface_points(sdf: HandSDF, fingertip_centres: np.ndarray) -> np.ndarray:
     """(2, 3) visible surface points of the thumb and index tips, camera frame.
 
-    Definition: the point where the camera ray through the centre of the fingertip's end
-    sphere enters that sphere, c − r·ĉ (ĉ = c/|c|). It lies on the hand surface (the end cap
-    is not blended with anything else) and is what a depth lookup at the fingertip's image
-    position returns when nothing hides it; whether something does is `tip_surface_visible`.
-    fingertip_centres: (2, 3); tip_radii: (2,).
+    Definition: the first point where the camera ray through the centre of the fingertip's end
+    sphere meets that finger's own surface (its phalanges, blended as in the hand field;
+    other fingers, the palm and objects ignored). It is what a depth lookup at the
+    fingertip's image position returns when nothing else hides it; whether something does is
+    `tip_surface_visible`. fingertip_centres: (2, 3) thumb, index.
     """
-    if fingertip_centres.shape != (2, 3) or tip_radii.shape != (2,):
-        raise ValueError("fingertip_centres (2, 3) and tip_radii (2,) expected")
-    towards_camera = fingertip_centres / np.linalg.norm(fingertip_centres, axis=1, keepdims=True)
-    return fingertip_centres - tip_radii[:, None] * towards_camera
+    if fingertip_centres.shape != (2, 3):
+        raise ValueError(f"fingertip_centres must be (2, 3), got {fingertip_centres.shape}")
+    dist = np.linalg.norm(fingertip_centres, axis=1)
+    unit = fingertip_centres / dist[:, None]
+    points = np.zeros((2, 3))
+    for finger in (0, 1):
+        field_ = lambda p, f=finger: sdf.finger_distance(p, f)  # noqa: E731
+        s = sphere_trace(field_, unit[finger : finger + 1], np.array([TIP_TRACE_START]), dist[finger : finger + 1])
+        points[finger] = unit[finger] * (s[0] if np.isfinite(s[0]) else dist[finger])
+    return points
 
 
 def _dolly_to_distance(scene: scene_mod.TabletopScene, script: _Script, distance: float) -> scene_mod.TabletopScene:
@@ -441,9 +451,7 @@ def render_episode(config: SynthEpisodeConfig) -> SynthEpisode:
     script, base_pose, scene = _script(config, rng, scene, start, goal, view_h, right_h)
     scene = _dolly_to_distance(scene, script, distance)
     T_cam_world = scene.T_cam_world
-    shape = HandShape()
-    offsets = _keypoint_surface_offsets(shape)
-    tip_radii = np.array([shape.segment_radii["thumb"][2], shape.segment_radii["index"][2]])
+    offsets = _keypoint_surface_offsets(HandShape())
 
     n, h, w = config.n_frames, camera.height, camera.width
     color = np.zeros((n, h, w, 3), np.uint8)
@@ -473,7 +481,7 @@ def render_episode(config: SynthEpisodeConfig) -> SynthEpisode:
         keypoints_2d[t] = camera.project(skeleton_cam.keypoints)
         visible[t] = keypoint_visibility(keypoints_cam[t], keypoints_2d[t], frame.depth_m, frame.mask, offsets)
         centres[t] = fingertip_cap_centres(skeleton_cam)
-        tips[t] = tip_surface_points(centres[t], tip_radii)
+        tips[t] = tip_surface_points(sdf, centres[t])
         uv = np.round(camera.project(tips[t])).astype(int)
         inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
         uvc = np.clip(uv, 0, [w - 1, h - 1])

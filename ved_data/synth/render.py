@@ -14,6 +14,7 @@ scene hit" from the very same samples, so mask and depth agree exactly.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -179,10 +180,11 @@ def _cast(scene: o3d.t.geometry.RaycastingScene, origins: np.ndarray, dirs: np.n
     return {k: result[k].numpy() for k in ("t_hit", "geometry_ids", "primitive_normals")}
 
 
-def sphere_trace(sdf: HandSDF, dirs_unit: np.ndarray, s_start: np.ndarray, s_end: np.ndarray) -> np.ndarray:
+def sphere_trace(sdf: Callable[[np.ndarray], np.ndarray], dirs_unit: np.ndarray, s_start: np.ndarray, s_end: np.ndarray) -> np.ndarray:
     """Distance (N,) along unit rays from the camera centre to the hand surface; inf for misses.
 
-    dirs_unit: (N, 3). Marching runs from s_start and gives up beyond s_end (both (N,)).
+    sdf: any conservative distance field (N, 3) → (N,). dirs_unit: (N, 3). Marching runs
+    from s_start and gives up beyond s_end (both (N,)).
     """
     if dirs_unit.ndim != 2 or dirs_unit.shape[1] != 3:
         raise ValueError(f"dirs_unit must be (N, 3), got {dirs_unit.shape}")

@@ -134,6 +134,17 @@ class HandSDF:
             result = blended if result is None else np.minimum(result, blended)
         return result.astype(np.float64)
 
+    def finger_distance(self, points: np.ndarray, finger: int) -> np.ndarray:
+        """(N,) field of one finger alone (0 thumb, 1 index, ... 4 pinky): its phalanges blended
+        with each other only. Used to find a fingertip's own visible surface."""
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise ValueError(f"points must be (N, 3), got {points.shape}")
+        seg = self._centred[2].distance((points - self.centre).astype(np.float32))[:, self.finger_slices[finger]]
+        result = seg[:, 0]
+        for j in range(1, seg.shape[1]):
+            result = smooth_min(result, seg[:, j], K_FINGER_SEGMENTS)
+        return result.astype(np.float64)
+
     @cached_property
     def centre(self) -> np.ndarray:
         """(3,) a point near the hand, the origin of the float32 evaluation."""

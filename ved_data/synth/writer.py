@@ -54,11 +54,12 @@ ground_truth.npz
   keypoints_2d         (T,21,2) pixel (u, v) projections of keypoints_cam.
   visible              (T,21)   keypoint's own surface seen within 2 px of its projection
                        (nothing more than 1 cm in front of it: not hidden by fingers/objects).
-  tip_surface_cam      (T,2,3)  thumb-tip, index-tip SURFACE points: where the camera ray through
-                       the centre c of the fingertip's end sphere (radius r) enters it, c - r*c/|c|
-                       - what depth lifting of a fingertip landmark yields when it is in view.
-  tip_surface_visible  (T,2)    the depth image shows that point (not hidden by another finger or
-                       the object, within 5 mm).
+  tip_surface_cam      (T,2,3)  thumb-tip, index-tip SURFACE points: first point where the camera
+                       ray through the centre of the fingertip's end sphere meets that finger's
+                       own surface (other fingers, palm, objects ignored) - what depth lifting
+                       of a fingertip landmark yields when nothing else hides it.
+  tip_surface_visible  (T,2)    the depth image shows that point (within 5 mm), i.e. it is not
+                       hidden by another finger or the object.
   fingertip_centre_cam (T,2,3)  centres of the thumb/index end spheres (pads ~7-10 mm behind).
   T_cam_gripper        (T,4,4)  docs/conventions.md gripper frame built from tip_surface_cam
                        (origin = their midpoint) and the palm centre of keypoints 0,5,9,13,17.
