@@ -29,10 +29,8 @@ from ved_data.synth.render import CameraIntrinsics, Lighting, render_frame, sphe
 from ved_data.synth.sdf_hand import FLATTEN, HandSDF, build_hand_sdf
 from ved_data.synth.skeleton import (
     FINGER_KEYPOINTS,
-    INDEX_TIP,
     MM,
     PALM_CENTRE_KEYPOINTS,
-    THUMB_TIP,
     HandPose,
     HandShape,
     HandSkeleton,

@@ -19,7 +19,7 @@ inside the finger, 6–13 mm behind the visible surface.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -267,8 +267,6 @@ def closure_for_aperture(
 
     Bisection on the (monotone) aperture-vs-closure curve; clamps at the ends of the range.
     """
-    from dataclasses import replace
-
     def gap(c: float) -> float:
         return pinch_aperture(replace(base_pose, pinch_closure=c), side, shape) - aperture
 

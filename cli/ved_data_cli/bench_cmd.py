@@ -1,0 +1,86 @@
+"""`ved-data bench hands|retarget|canonical|augment`: print benchmark figures (and JSON with --json)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks that print figures (accuracy and speed).")
+out = Console(soft_wrap=True)
+EXAMPLE_RAW = Path(__file__).resolve().parents[2] / "examples" / "raw"
+
+JsonOpt = typer.Option(False, "--json", help="End with one line holding all figures as a JSON object.")
+
+
+def _show(title: str, figures: dict[str, Any], as_json: bool) -> None:
+    table = Table(title=title)
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    for key, value in figures.items():
+        table.add_row(key, f"{value:.4g}" if isinstance(value, float) else str(value))
+    out.print(table)
+    if as_json:
+        print(json.dumps(figures, default=str))
+
+
+@bench_app.command("hands")
+def hands(
+    episodes: int = typer.Option(4, help="Generated episodes (varied poses, 0.4–1.0 m, occlusion)."),
+    frames: int = typer.Option(36, help="Frames per generated episode."),
+    noise: bool = typer.Option(True, "--noise/--no-noise", help="RealSense-D415-like depth noise and holes."),
+    seed: int = typer.Option(0),
+    with_example: bool = typer.Option(True, "--with-example/--no-example", help="Also score examples/raw."),
+    as_json: bool = JsonOpt,
+) -> None:
+    """Detection rate, 2-D/3-D landmark error, grasp-point error, mask IoU, per-frame stage time."""
+    from ved_data.bench.hands import bench_hands
+
+    figures = bench_hands(episodes, frames, noise, seed, EXAMPLE_RAW if with_example else None)
+    _show("bench hands", figures, as_json)
+
+
+@bench_app.command("retarget")
+def retarget(
+    episodes: int = typer.Option(4), frames: int = typer.Option(36),
+    noise: bool = typer.Option(True, "--noise/--no-noise"), seed: int = typer.Option(0),
+    with_example: bool = typer.Option(True, "--with-example/--no-example"),
+    as_json: bool = JsonOpt,
+) -> None:
+    """Translation / rotation / width error after filtering, jitter before/after, lag."""
+    from ved_data.bench.retarget import bench_retarget
+
+    figures = bench_retarget(episodes, frames, noise, seed, EXAMPLE_RAW if with_example else None)
+    _show("bench retarget", figures, as_json)
+
+
+@bench_app.command("canonical")
+def canonical(
+    raw: Path = typer.Option(EXAMPLE_RAW, help="Raw root to benchmark on."),
+    frames: int = typer.Option(10, help="Frames timed against Open3D."),
+    as_json: bool = JsonOpt,
+) -> None:
+    """Canonical stage vs Open3D, export fps, bytes per frame, stored-cloud loader vs rebuilding."""
+    from ved_data.bench.canonical import bench_canonical
+
+    _show("bench canonical", bench_canonical(raw, frames), as_json)
+
+
+@bench_app.command("augment")
+def augment(
+    dataset: Optional[Path] = typer.Option(None, help="An exported ved-data dataset (default: build one from examples/raw)."),
+    samples: int = typer.Option(200),
+    as_json: bool = JsonOpt,
+) -> None:
+    """Milliseconds per augmented sample (the transform alone, not video decoding)."""
+    from ved_data.bench.augment import bench_augment_cli
+
+    _show("bench augment", bench_augment_cli(dataset, samples, EXAMPLE_RAW), as_json)
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(bench_app, name="bench")

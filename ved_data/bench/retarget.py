@@ -1,0 +1,104 @@
+"""`ved-data bench retarget`: gripper pose, rotation and width accuracy, jitter and lag of the filter.
+
+Scored against the generator's gripper frames (built with the same convention from the true tip
+surface points and palm). Errors are over the frames the actions stage keeps. Jitter is the mean
+norm of the second difference of position (m/frame²) and of the change of angular velocity
+(rad/frame²), before filtering (the raw per-frame gripper frames, valid runs only) and after.
+Lag is the shift (frames) maximising the cross-correlation of filtered and true velocity.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ved_data import artifacts
+from ved_data.bench.synthetic import generate_benchmark_episodes, load_ground_truth, percentile_figures, run_stages
+from ved_data.geometry.rotations import geodesic_angle, matrix_to_axis_angle
+
+MAX_LAG_FRAMES = 5
+
+
+def position_jitter(positions: np.ndarray) -> float:
+    """Mean norm of the second difference of (T, 3) positions over finite triples."""
+    second = positions[2:] - 2 * positions[1:-1] + positions[:-2]
+    norms = np.linalg.norm(second, axis=1)
+    return float(np.nanmean(norms)) if np.isfinite(norms).any() else float("nan")
+
+
+def angular_jitter(rotations: np.ndarray) -> float:
+    """Mean norm of the change of per-frame angular velocity of (T, 3, 3) rotations."""
+    relative = np.einsum("tji,tjk->tik", rotations[:-1], rotations[1:])  # R_t^T R_{t+1}
+    omega = matrix_to_axis_angle(relative)
+    change = np.linalg.norm(omega[1:] - omega[:-1], axis=1)
+    return float(np.nanmean(change)) if np.isfinite(change).any() else float("nan")
+
+
+def lag_frames(estimate: np.ndarray, truth: np.ndarray) -> int:
+    """Shift (frames, positive = estimate late) maximising the cross-correlation of the velocities."""
+    v_est = np.diff(estimate, axis=0)
+    v_true = np.diff(truth, axis=0)
+    best, best_score = 0, -np.inf
+    n = len(v_true)
+    for shift in range(-MAX_LAG_FRAMES, MAX_LAG_FRAMES + 1):
+        a = v_est[max(shift, 0): n + min(shift, 0)]
+        b = v_true[max(-shift, 0): n - max(shift, 0)]
+        score = float(np.sum(a * b))
+        if score > best_score:
+            best, best_score = shift, score
+    return best
+
+
+def evaluate_retarget(folders: list[Path], report) -> dict[str, Any]:
+    t_err, r_err, w_err = [], [], []
+    jitter_raw_p, jitter_f_p, jitter_raw_r, jitter_f_r, lags = [], [], [], [], []
+    for episode in report.episodes:
+        if episode.failed is not None:
+            continue
+        truth = load_ground_truth(next(f for f in folders if f.name == episode.episode))
+        actions = artifacts.load_table(episode.artifact("actions")[0] / artifacts.ACTIONS_TABLE)
+        raw = artifacts.load_table(episode.artifact("frames")[0] / artifacts.GRIPPER_TABLE)
+        kept = actions["kept"].astype(bool)
+        pose, true_pose = actions["pose"][kept], truth.T_cam_gripper[kept]
+        t_err.append(1e3 * np.linalg.norm(pose[:, :3, 3] - true_pose[:, :3, 3], axis=1))
+        r_err.append(np.degrees(geodesic_angle(pose[:, :3, :3], true_pose[:, :3, :3])))
+        w_err.append(1e3 * np.abs(actions["width"][kept] - truth.gripper_width[kept]))
+        raw_pose = np.where(raw["valid"].astype(bool)[:, None, None], raw["T_cam_gripper"], np.nan)[kept]
+        jitter_raw_p.append(position_jitter(raw_pose[:, :3, 3]))
+        jitter_f_p.append(position_jitter(pose[:, :3, 3]))
+        jitter_raw_r.append(angular_jitter(raw_pose[:, :3, :3]))
+        jitter_f_r.append(angular_jitter(pose[:, :3, :3]))
+        lags.append(lag_frames(pose[:, :3, 3], true_pose[:, :3, 3]))
+    figures: dict[str, Any] = {"episodes": len(t_err), "frames": int(sum(len(e) for e in t_err))}
+    figures.update(percentile_figures("translation_mm", np.concatenate(t_err)))
+    figures.update(percentile_figures("rotation_deg", np.concatenate(r_err)))
+    figures.update(percentile_figures("width_mm", np.concatenate(w_err)))
+    raw_p, filt_p = float(np.nanmean(jitter_raw_p)), float(np.nanmean(jitter_f_p))
+    raw_r, filt_r = float(np.nanmean(jitter_raw_r)), float(np.nanmean(jitter_f_r))
+    figures.update({
+        "jitter_position_raw": raw_p, "jitter_position_filtered": filt_p,
+        "jitter_angular_raw": raw_r, "jitter_angular_filtered": filt_r,
+        "jitter_reduction": min(raw_p / filt_p, raw_r / filt_r),
+        "jitter_reduction_position": raw_p / filt_p, "jitter_reduction_angular": raw_r / filt_r,
+        "lag_frames": int(np.max(np.abs(lags))) if lags else 0,
+        "lag_frames_per_episode": lags,
+    })
+    return figures
+
+
+def bench_retarget(
+    episodes: int = 4, frames: int = 36, depth_noise: bool = True, seed: int = 0,
+    include_example: Path | None = None, workdir: Path | None = None,
+) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory(dir=workdir) as tmp:
+        root = Path(tmp)
+        folders = generate_benchmark_episodes(root / "raw", episodes, frames, depth_noise, seed)
+        if include_example is not None:
+            folders += sorted(p for p in Path(include_example).iterdir() if (p / "ground_truth").is_dir())
+        report = run_stages(folders, root / "ws", ["actions"])
+        figures = evaluate_retarget(folders, report)
+    figures.update({"depth_noise": depth_noise, "seed": seed, "generated_episodes": episodes, "frames_per_episode": frames})
+    return figures

@@ -1,0 +1,91 @@
+"""Generated benchmark data: render synthetic episodes with ground truth and run the pipeline on them.
+
+The ground truth sidecar (`<episode>/ground_truth/`) is read here and only here: the pipeline
+itself never looks at it, so the benchmark measures what a user would get on real captures.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ved_data.pipeline import RunReport, run_episodes
+from ved_data.recipe import Recipe, load_recipe
+from ved_data.stages.base import RunOptions
+from ved_data.workspace import Workspace
+
+logger = logging.getLogger(__name__)
+
+GROUND_TRUTH_DIR = "ground_truth"
+
+
+@dataclass
+class GroundTruth:
+    """What the generator knows about one episode (see the sidecar's README.txt)."""
+
+    keypoints_cam: np.ndarray
+    keypoints_2d: np.ndarray
+    visible: np.ndarray
+    tip_surface_cam: np.ndarray
+    T_cam_gripper: np.ndarray
+    gripper_width: np.ndarray
+    phase: np.ndarray
+    mask: np.ndarray
+
+    @property
+    def grasp_point(self) -> np.ndarray:
+        """(T, 3): midpoint of the thumb-tip and index-tip surface points (the benchmark's definition)."""
+        return self.tip_surface_cam.mean(axis=1)
+
+
+def load_ground_truth(episode_folder: Path) -> GroundTruth:
+    folder = Path(episode_folder) / GROUND_TRUTH_DIR
+    with np.load(folder / "ground_truth.npz") as data:
+        arrays = {k: data[k] for k in data.files}
+    with np.load(folder / "masks.npz") as data:
+        shape = tuple(int(s) for s in data["mask_shape"])
+        mask = np.unpackbits(data["mask_packed"], count=int(np.prod(shape))).astype(bool).reshape(shape)
+    return GroundTruth(
+        keypoints_cam=arrays["keypoints_cam"].astype(np.float64),
+        keypoints_2d=arrays["keypoints_2d"].astype(np.float64),
+        visible=arrays["visible"].astype(bool),
+        tip_surface_cam=arrays["tip_surface_cam"].astype(np.float64),
+        T_cam_gripper=arrays["T_cam_gripper"].astype(np.float64),
+        gripper_width=arrays["gripper_width"].astype(np.float64),
+        phase=arrays["phase"].astype(np.int8),
+        mask=mask,
+    )
+
+
+def generate_benchmark_episodes(
+    root: Path, n_episodes: int, n_frames: int, depth_noise: bool, seed: int
+) -> list[Path]:
+    """Varied episodes (poses, objects, distance 0.4–1.0 m, occlusion) with noise forced on or off."""
+    from ved_data.synth import SynthEpisodeConfig, render_episode, write_episode
+    from ved_data.synth.writer import dataset_episode_config
+
+    folders = []
+    for index in range(n_episodes):
+        config = replace(dataset_episode_config(SynthEpisodeConfig(n_frames=n_frames), seed, index), depth_noise=depth_noise)
+        folder = Path(root) / f"synth_{index:03d}"
+        logger.info("rendering benchmark episode %d/%d (%d frames)", index + 1, n_episodes, n_frames)
+        write_episode(render_episode(config), folder)
+        folders.append(folder)
+    return folders
+
+
+def run_stages(folders: Sequence[Path], workspace: Path, stages: Sequence[str], recipe: Recipe | None = None) -> RunReport:
+    recipe = recipe or load_recipe("pour_balls")
+    return run_episodes(Workspace(workspace), list(folders), list(stages), recipe, RunOptions())
+
+
+def percentile_figures(name: str, values: np.ndarray) -> dict[str, float]:
+    values = np.asarray(values, dtype=np.float64)
+    values = values[np.isfinite(values)]
+    if len(values) == 0:
+        return {f"{name}_median": float("nan"), f"{name}_p90": float("nan")}
+    return {f"{name}_median": float(np.median(values)), f"{name}_p90": float(np.percentile(values, 90))}
