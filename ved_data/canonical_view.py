@@ -9,6 +9,8 @@ a z-buffer against the scene depth, so that the scene in front of the CER still 
 
 from __future__ import annotations
 
+import warnings
+
 import cv2
 import numpy as np
 
@@ -18,29 +20,30 @@ CER_RGB = (0, 0, 0)
 INPAINT_RADIUS_PX = 5
 
 
-def episode_background(colors: np.ndarray, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-pixel median colour over the frames in which the pixel is not masked.
+def masked_median(frames: np.ndarray, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel median over the frames in which the pixel is not masked.
 
     Args:
-        colors: (T, H, W, 3) uint8.
+        frames: (T, H, W) or (T, H, W, C) values (colour or depth).
         masks: (T, H, W) bool, True on the embodiment.
 
     Returns:
-        background (H, W, 3) uint8, and seen (H, W) bool: False where every frame was masked.
+        median (H, W[, C]) float32 (0 where never seen), and seen (H, W) bool.
     """
-    if colors.ndim != 4 or masks.shape != colors.shape[:3]:
-        raise ValueError(f"colors (T,H,W,3) and masks (T,H,W) expected, got {colors.shape} and {masks.shape}")
-    stack = colors.astype(np.float32)
+    if frames.shape[:3] != masks.shape:
+        raise ValueError(f"frames (T,H,W[,C]) and masks (T,H,W) must agree, got {frames.shape} and {masks.shape}")
+    stack = frames.astype(np.float32)
     stack[masks] = np.nan
-    with np.errstate(all="ignore"):
-        import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pixels: handled by `seen`
+        median = np.nanmedian(stack, axis=0)
+    return np.nan_to_num(median, nan=0.0), ~np.all(masks, axis=0)
 
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            median = np.nanmedian(stack, axis=0)
-    seen = ~np.all(masks, axis=0)
-    background = np.nan_to_num(median, nan=0.0).round().clip(0, 255).astype(np.uint8)
-    return background, seen
+
+def episode_background(colors: np.ndarray, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W, 3) uint8 background colour and (H, W) seen mask from (T, H, W, 3) colours and masks."""
+    median, seen = masked_median(colors, masks)
+    return median.round().clip(0, 255).astype(np.uint8), seen
 
 
 def fill_embodiment(color: np.ndarray, mask: np.ndarray, background: np.ndarray, seen: np.ndarray) -> np.ndarray:
@@ -53,6 +56,50 @@ def fill_embodiment(color: np.ndarray, mask: np.ndarray, background: np.ndarray,
     return out
 
 
+def splat_points(
+    depth_m: np.ndarray,
+    points_cam: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    point_size_m: float,
+    occluding: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where camera-frame points show in the image, with a z-buffer against the scene depth.
+
+    Each point covers a square of its metric size (`point_size_m`, the voxel) at its depth. A pixel
+    shows a point where the point is nearer than the scene, or the scene has no depth there, or the
+    scene pixel may not occlude (`occluding` False, e.g. the removed embodiment).
+
+    Args:
+        depth_m: (H, W) float32 scene depth, 0 = none.
+        points_cam: (K, 3) points, camera frame.
+        occluding: (H, W) bool, which scene pixels may hide the points (default: all with depth).
+
+    Returns:
+        visible (H, W) bool, and zbuffer (H, W) float64: the nearest point's depth (inf where none).
+    """
+    if points_cam.ndim != 2 or points_cam.shape[1] != 3:
+        raise ValueError(f"points_cam must be (K, 3), got {points_cam.shape}")
+    height, width = depth_m.shape
+    zbuffer = np.full((height, width), np.inf, dtype=np.float64)
+    points = points_cam[points_cam[:, 2] > 1e-3]
+    if len(points) == 0:
+        return np.zeros((height, width), dtype=bool), zbuffer
+    uv, z = project_points(points, intrinsics)
+    half = np.maximum(1, np.ceil(0.5 * point_size_m * intrinsics.fx / z)).astype(int)
+    offsets = np.arange(-int(half.max()), int(half.max()) + 1)
+    du, dv = (grid.reshape(-1) for grid in np.meshgrid(offsets, offsets))
+    u = np.round(uv[:, 0])[:, None].astype(int) + du[None]
+    v = np.round(uv[:, 1])[:, None].astype(int) + dv[None]
+    within = (np.abs(du)[None] <= half[:, None]) & (np.abs(dv)[None] <= half[:, None])
+    within &= (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    zz = np.broadcast_to(z[:, None], u.shape)
+    np.minimum.at(zbuffer, (v[within], u[within]), zz[within])
+    scene = depth_m.astype(np.float64)
+    blocks = scene > 0 if occluding is None else (scene > 0) & occluding
+    visible = np.isfinite(zbuffer) & (~blocks | (zbuffer < scene))
+    return visible, zbuffer
+
+
 def draw_points(
     image: np.ndarray,
     depth_m: np.ndarray,
@@ -62,42 +109,27 @@ def draw_points(
     rgb: tuple[int, int, int] = CER_RGB,
     occluding: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Splat camera-frame points into the image with a z-buffer against the scene depth.
-
-    Each point is drawn as a square of its metric size (`point_size_m`, the voxel) at its depth.
-    A pixel is painted only where the point is nearer than the scene (or the scene has no depth,
-    or the scene pixel is `occluding`=False, e.g. the removed embodiment).
-
-    Args:
-        image: (H, W, 3) uint8 (not modified).
-        depth_m: (H, W) float32 scene depth, 0 = none.
-        points_cam: (K, 3) points, camera frame.
-        occluding: (H, W) bool, which scene pixels may hide the points (default: all with depth).
-    """
-    if points_cam.ndim != 2 or points_cam.shape[1] != 3:
-        raise ValueError(f"points_cam must be (K, 3), got {points_cam.shape}")
+    """(H, W, 3) uint8: `image` (not modified) with the points painted where `splat_points` shows them."""
+    visible, _ = splat_points(depth_m, points_cam, intrinsics, point_size_m, occluding)
     out = image.copy()
-    in_front = points_cam[:, 2] > 1e-3
-    if not in_front.any():
-        return out
-    points = points_cam[in_front]
-    uv, z = project_points(points, intrinsics)
-    height, width = depth_m.shape
-    half = np.maximum(1, np.ceil(0.5 * point_size_m * intrinsics.fx / z)).astype(int)
-    radius = int(half.max())
-    offsets = np.arange(-radius, radius + 1)
-    du, dv = np.meshgrid(offsets, offsets)
-    du, dv = du.reshape(-1), dv.reshape(-1)
-    u = np.round(uv[:, 0])[:, None].astype(int) + du[None]
-    v = np.round(uv[:, 1])[:, None].astype(int) + dv[None]
-    within = (np.abs(du)[None] <= half[:, None]) & (np.abs(dv)[None] <= half[:, None])
-    within &= (u >= 0) & (u < width) & (v >= 0) & (v < height)
-    zz = np.broadcast_to(z[:, None], u.shape)
-    u, v, zz = u[within], v[within], zz[within]
-    zbuffer = np.full((height, width), np.inf, dtype=np.float64)
-    np.minimum.at(zbuffer, (v, u), zz)
-    scene = depth_m.astype(np.float64)
-    blocks = scene > 0 if occluding is None else (scene > 0) & occluding
-    visible = np.isfinite(zbuffer) & (~blocks | (zbuffer < scene))
     out[visible] = rgb
+    return out
+
+
+def canonical_depth(
+    depth_m: np.ndarray,
+    mask: np.ndarray | None,
+    background_depth: np.ndarray | None,
+    points_cam: np.ndarray | None,
+    intrinsics: CameraIntrinsics,
+    point_size_m: float,
+) -> np.ndarray:
+    """(H, W) float32 canonical depth: embodiment pixels from the background depth (0 where never
+    seen), then the CER's depth drawn in where it is visible."""
+    out = depth_m.astype(np.float32).copy()
+    if mask is not None:
+        out[mask] = background_depth[mask] if background_depth is not None else 0.0
+    if points_cam is not None and len(points_cam):
+        visible, zbuffer = splat_points(out, points_cam, intrinsics, point_size_m)
+        out[visible] = zbuffer[visible]
     return out

@@ -70,6 +70,20 @@ def canonical(
     _show("bench canonical", bench_canonical(raw, frames), as_json)
 
 
+@bench_app.command("jobs")
+def jobs(
+    episodes: int = typer.Option(20, help="Generated episodes."),
+    frames: int = typer.Option(12, help="Frames per generated episode."),
+    jobs: list[int] = typer.Option([1, 2], "--jobs", help="Worker counts to compare (repeatable)."),
+    raw: Optional[Path] = typer.Option(None, help="Use this raw root instead of generating one."),
+    as_json: bool = JsonOpt,
+) -> None:
+    """Wall time and peak memory of `ingest --jobs N`, and whether outputs are byte-identical."""
+    from ved_data.bench.parallel import bench_jobs
+
+    _show("bench jobs", bench_jobs(episodes, frames, tuple(jobs), raw=raw), as_json)
+
+
 @bench_app.command("augment")
 def augment(
     dataset: Optional[Path] = typer.Option(None, help="An exported ved-data dataset (default: build one from examples/raw)."),

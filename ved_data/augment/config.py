@@ -66,6 +66,8 @@ class AugmentConfig(BaseModel):
     """A CER point nearer than this to a scene point is a collision (0 disables the check)."""
     check_recovery_collisions: bool = True
     """Also reject perturbations whose recovery poses (not only T̃) put the CER in collision."""
+    ignore_points_near_demo_cer: bool = True
+    """Scene points within the collision distance of the demonstrated CER are hand leftovers, not obstacles."""
     require_cer_in_workspace: bool = True
     """Reject T̃ when a CER point falls outside the workspace crop (a real capture would crop it)."""
     max_tries: int = Field(default=DEFAULT_MAX_TRIES, ge=1)

@@ -3,7 +3,7 @@
 Why here and pure: the augmentation, its offline materialization and the tests all need the
 same two facts — how T̃ is drawn from T, and which poses lead from T̃ back to T without any
 step exceeding the paper's caps (v_max = 0.02 m/step, ω_max = 0.15 rad/step). Translation is
-interpolated linearly, rotation by SLERP, both at the same fractions k/S, k = 1..S, with
+interpolated linearly, rotation by SLERP (geodesic on SO(3)), both at the same fractions k/S, k = 1..S, with
 
     S = max(ceil(‖p − p̃‖ / v_max), ceil(angle(R̃, R) / ω_max), 1)
 
@@ -16,15 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ved_data.geometry.rotations import (
-    axis_angle_to_matrix,
-    geodesic_angle,
-    make_pose,
-    matrix_to_quat,
-    pose_to_action,
-    quat_to_matrix,
-    slerp,
-)
+from ved_data.geometry.rotations import axis_angle_to_matrix, make_pose, matrix_to_axis_angle, pose_to_action
 
 # Tolerance on ceil() so a ratio that is an integer up to rounding (e.g. 3.0000000000004) is not
 # given one step more than it needs.
@@ -56,29 +48,43 @@ def perturb_pose(T: np.ndarray, rotation: np.ndarray, offset: np.ndarray) -> np.
     return make_pose(rotation @ T[:3, :3], T[:3, 3] + offset)
 
 
-def recovery_steps(T_from: np.ndarray, T_to: np.ndarray, v_max: float, omega_max: float) -> int:
-    """S: the fewest steps from `T_from` (4, 4) to `T_to` (4, 4) with no step above either cap."""
-    if np.shape(T_from) != (4, 4) or np.shape(T_to) != (4, 4):
-        raise ValueError(f"recovery_steps: expected two (4, 4) poses, got {np.shape(T_from)} and {np.shape(T_to)}")
-    distance = float(np.linalg.norm(np.asarray(T_to)[:3, 3] - np.asarray(T_from)[:3, 3]))
-    angle = float(geodesic_angle(np.asarray(T_from)[:3, :3], np.asarray(T_to)[:3, :3]))
+def _relative_rotation(T_from: np.ndarray, T_to: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) of R_from^T R_to: the SO(3) log of the rotation still to go (angle in [0, pi])."""
+    return matrix_to_axis_angle(T_from[:3, :3].T @ T_to[:3, :3])
+
+
+def _step_count(distance: float, angle: float, v_max: float, omega_max: float) -> int:
     by_translation = int(np.ceil(distance / v_max - STEP_COUNT_TOLERANCE))
     by_rotation = int(np.ceil(angle / omega_max - STEP_COUNT_TOLERANCE))
     return max(by_translation, by_rotation, 1)
 
 
+def recovery_steps(T_from: np.ndarray, T_to: np.ndarray, v_max: float, omega_max: float) -> int:
+    """S: the fewest steps from `T_from` (4, 4) to `T_to` (4, 4) with no step above either cap."""
+    if np.shape(T_from) != (4, 4) or np.shape(T_to) != (4, 4):
+        raise ValueError(f"recovery_steps: expected two (4, 4) poses, got {np.shape(T_from)} and {np.shape(T_to)}")
+    T_from, T_to = np.asarray(T_from, dtype=np.float64), np.asarray(T_to, dtype=np.float64)
+    distance = float(np.linalg.norm(T_to[:3, 3] - T_from[:3, 3]))
+    return _step_count(distance, float(np.linalg.norm(_relative_rotation(T_from, T_to))), v_max, omega_max)
+
+
 def recovery_trajectory(T_from: np.ndarray, T_to: np.ndarray, v_max: float, omega_max: float) -> np.ndarray:
     """(S, 4, 4) poses after `T_from` leading to `T_to` (the last row is `T_to` exactly).
 
-    Linear in translation and SLERP in rotation at fractions k/S, k = 1..S; S from `recovery_steps`.
+    Linear in translation; in rotation R_k = R_from · exp((k/S) · log(R_from^T R_to)), which is
+    SLERP between the two orientations along the shorter arc (constant angular speed); k = 1..S,
+    S from `recovery_steps`.
     """
     T_from = np.asarray(T_from, dtype=np.float64)
     T_to = np.asarray(T_to, dtype=np.float64)
-    steps = recovery_steps(T_from, T_to, v_max, omega_max)
+    if T_from.shape != (4, 4) or T_to.shape != (4, 4):
+        raise ValueError(f"recovery_trajectory: expected two (4, 4) poses, got {T_from.shape} and {T_to.shape}")
+    rotvec = _relative_rotation(T_from, T_to)
+    distance = float(np.linalg.norm(T_to[:3, 3] - T_from[:3, 3]))
+    steps = _step_count(distance, float(np.linalg.norm(rotvec)), v_max, omega_max)
     fractions = np.arange(1, steps + 1, dtype=np.float64) / steps
     positions = T_from[:3, 3] + fractions[:, None] * (T_to[:3, 3] - T_from[:3, 3])
-    q_from, q_to = matrix_to_quat(T_from[:3, :3]), matrix_to_quat(T_to[:3, :3])
-    rotations = quat_to_matrix(slerp(np.broadcast_to(q_from, (steps, 4)), np.broadcast_to(q_to, (steps, 4)), fractions))
+    rotations = T_from[:3, :3] @ axis_angle_to_matrix(fractions[:, None] * rotvec)
     poses = make_pose(rotations, positions)
     poses[-1] = T_to
     return poses

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ved_data.augment.collision import any_within
+from ved_data.augment.collision import any_within, crop_to_box, within_mask
 from ved_data.augment.config import AugmentConfig, DatasetGeometry, as_float64
 from ved_data.augment.recovery import perturb_pose, recovery_action_chunk, recovery_trajectory, sample_perturbation
 from ved_data.augment.render import chw_float_to_hwc_uint8, hwc_uint8_to_chw_float, render_cer_view
@@ -100,16 +100,37 @@ class ConfigDecorrelationAugment:
         if self.config.require_cer_in_workspace and not box.contains(cer).all():
             return "cer_outside_workspace"
         radius = self.config.collision_distance_m
-        if radius > 0:
-            probe = cer
-            if self.config.check_recovery_collisions and len(recovery) > 1:
-                template = cer_template(width, self.geometry.design, self.geometry.gripper, self.geometry.voxel_size).astype(np.float64)
-                between = recovery[:-1]  # the last pose is the demonstration's own T_t
-                moved = np.einsum("kj,sij->ski", template, between[:, :3, :3]) + between[:, None, :3, 3]
-                probe = np.concatenate([cer, moved.reshape(-1, 3)], axis=0)
-            if any_within(probe, scene_xyz, radius):
+        if radius <= 0 or len(scene_xyz) == 0:
+            return None
+        if any_within(cer, scene_xyz, radius):
+            return "collision"
+        between = recovery[:-1]  # the last pose is the demonstration's own T_t
+        if self.config.check_recovery_collisions and len(between):
+            template = cer_template(width, self.geometry.design, self.geometry.gripper, self.geometry.voxel_size).astype(np.float64)
+            moved = np.einsum("kj,sij->ski", template, between[:, :3, :3]) + between[:, None, :3, 3]
+            if any_within(moved.reshape(-1, 3), scene_xyz, radius):
                 return "collision"
         return None
+
+    def obstacles(self, scene_xyz: np.ndarray, demo_cer: np.ndarray, T: np.ndarray, width: float) -> np.ndarray:
+        """(M', 3) scene points a perturbation of T (4, 4) could touch: the scene (M, 3) near enough to matter.
+
+        Cropped to the box that holds every CER the perturbation can produce (T's origin ± the
+        translation radius + the CER's reach + the collision distance). With
+        `ignore_points_near_demo_cer`, scene points already within the collision distance of the
+        demonstrated CER `demo_cer` (K, 3) are dropped: at a recovery-eligible (contact-free) frame
+        they are leftovers of the removed hand that the mask missed, not obstacles, and the
+        recovery has to end at that very pose.
+        """
+        config = self.config
+        if config.collision_distance_m <= 0:
+            return scene_xyz[:0]
+        template = cer_template(width, self.geometry.design, self.geometry.gripper, self.geometry.voxel_size)
+        reach = float(np.linalg.norm(template, axis=1).max()) + config.max_translation_m + config.collision_distance_m
+        near = crop_to_box(scene_xyz, T[:3, 3] - reach, T[:3, 3] + reach)
+        if config.ignore_points_near_demo_cer and len(demo_cer):
+            near = near[~within_mask(near, demo_cer, config.collision_distance_m)]
+        return near
 
     def propose(self, T: np.ndarray, width: float, scene_xyz: np.ndarray, rng: np.random.Generator) -> Perturbation | None:
         """Draw up to `max_tries` perturbations of T (4, 4); the first accepted one, or None."""
@@ -137,8 +158,8 @@ class ConfigDecorrelationAugment:
         T = pose_from_cer(cer_pose)
         cloud = _numpy(item["point_cloud"]).reshape(-1, POINT_CHANNELS)
         labels = _numpy(item["point_cloud_label"]).reshape(-1)
-        scene = labels == LABEL_SCENE
-        perturbation = self.propose(T, width, cloud[scene, :3], rng)
+        obstacles = self.obstacles(cloud[labels == LABEL_SCENE, :3], cloud[labels == LABEL_CER, :3], T, width)
+        perturbation = self.propose(T, width, obstacles, rng)
         if perturbation is None:
             return item, AugmentOutcome.GAVE_UP
         return self.apply(item, perturbation, width), AugmentOutcome.AUGMENTED
@@ -186,6 +207,16 @@ def replace_cer_points(cloud: np.ndarray, labels: np.ndarray, cer: np.ndarray, n
     if cloud.ndim != 2 or cloud.shape[1] != POINT_CHANNELS or labels.shape != (len(cloud),) or np.shape(cer)[1:] != (3,):
         raise ValueError(f"replace_cer_points: expected cloud (N, 6), labels (N,), cer (K, 3); got {cloud.shape}, {labels.shape}, {np.shape(cer)}")
     scene = cloud[labels == LABEL_SCENE]
+    if len(scene) + len(cer) <= num_points:
+        # What pack_cloud returns when nothing is subsampled (scene rows, CER rows, zero padding),
+        # written in place: one pass instead of three over a 100k-float cloud.
+        packed = np.zeros((num_points, POINT_CHANNELS), dtype=np.float32)
+        packed_labels = np.zeros(num_points, dtype=np.uint8)
+        packed[: len(scene)] = scene
+        packed[len(scene): len(scene) + len(cer), :3] = cer
+        packed_labels[: len(scene)] = LABEL_SCENE
+        packed_labels[len(scene): len(scene) + len(cer)] = LABEL_CER
+        return packed.reshape(-1), packed_labels
     cer_rows = np.zeros((len(cer), POINT_CHANNELS), dtype=np.float32)
     cer_rows[:, :3] = cer
     points = np.concatenate([scene.astype(np.float32, copy=False), cer_rows], axis=0)

@@ -55,7 +55,7 @@ def dataset_features(
             "dtype": "video",
             "shape": (height, width, 1),
             "names": ["height", "width", "channels"],
-            "info": {"video.is_depth_map": True},
+            "info": {"is_depth_map": True},
         }
     if keep_original_views:
         features[f"original.images.{camera_key}"] = {

@@ -23,13 +23,17 @@ regularization"; this module is that step, in a fixed order:
    `filled`. Longer gaps break the episode into spans; `long_gap = "trim"` keeps the longest
    span, `"split"` keeps every span of at least `min_span_frames`. Frames before the first and
    after the last usable frame are never extrapolated.
-4. **smoothing** — per span, a local-linear least-squares fit over a window of
-   `2 * half_window + 1` frames, evaluated at the frame itself (a Savitzky-Golay filter of
-   order 1). Centred in the interior (zero lag), shifted to one side at the span ends, so it
-   is exact on constant and constant-velocity trajectories everywhere. Rotations are smoothed
-   in the tangent space: the log map of `R_ref^T R_i` over the window is fitted linearly and
-   mapped back by the exponential, iterated with the estimate as the new reference; this is
-   exact on constant angular velocity (body or space frame) and never touches Euler angles.
+4. **smoothing** — per span, a local least-squares polynomial (order `pose_order`, 2 by
+   default: a Savitzky-Golay filter) over a window of `2 * half_window + 1` frames, evaluated
+   at the frame itself. Centred in the interior (zero lag), shifted to one side at the span
+   ends, so it is exact on constant and constant-velocity (order 2: constant-acceleration)
+   trajectories everywhere. Order 2 because hand motion at 10 fps changes speed within a few
+   frames: a local line rounds those corners off by centimetres, a local parabola follows
+   them. The window is set in frames (`pose_half_window`) or, for recipes shared across frame
+   rates, in seconds (`pose_half_window_s`, converted with the episode fps). Rotations are smoothed in the tangent space: the log map of `R_ref^T R_i`
+   over the window is fitted by the same polynomial and mapped back by the exponential,
+   iterated with the estimate as the new reference; this is exact on constant angular
+   velocity (body or space frame) and never touches Euler angles.
 
 Frames outside the kept spans get all-NaN poses and widths, and `keep = False`.
 """
@@ -69,8 +73,12 @@ DEFAULT_MIN_OUTLIER_DISTANCE = 0.015  # m
 DEFAULT_MIN_OUTLIER_ANGLE = 0.5  # rad
 DEFAULT_MAX_GAP_FRAMES = 5
 DEFAULT_MIN_SPAN_FRAMES = 5
+# Smoother half windows in frames. With an order-2 fit, 3 frames (a 7-frame window) cuts
+# landmark jitter >= 3x while following a reach's speed changes at 10 fps, and keeps a bad
+# stretch from leaking more than 3 frames into its neighbours.
 DEFAULT_POSE_HALF_WINDOW = 3
 DEFAULT_WIDTH_HALF_WINDOW = 2
+DEFAULT_SMOOTHING_ORDER = 2
 # Rounding of violation scores before tie-breaking (see `_reject_outliers`).
 _SCORE_DECIMALS = 6
 # Pi rotation about the approach axis z: what swapping thumb and index does to the frame.
@@ -115,8 +123,23 @@ class FilterConfig(BaseModel):
     """Runs of linked frames at least this long are trusted as orientation references."""
     pose_half_window: int = Field(default=DEFAULT_POSE_HALF_WINDOW, ge=0)
     """Half window (frames) of the position and rotation smoother; 0 disables smoothing."""
+    pose_half_window_s: float | None = Field(default=None, ge=0)
+    """Half window in seconds instead (rounded to frames at the episode fps), so that one recipe
+    smooths over the same time at any frame rate; overrides `pose_half_window` when set."""
+    pose_order: Literal[1, 2] = DEFAULT_SMOOTHING_ORDER
+    """Polynomial order of the pose smoother (1 = local line, 2 = local parabola)."""
     width_half_window: int = Field(default=DEFAULT_WIDTH_HALF_WINDOW, ge=0)
     """Half window (frames) of the width smoother (smaller, to keep grasp timing sharp)."""
+    width_half_window_s: float | None = Field(default=None, ge=0)
+    """Half window in seconds instead; overrides `width_half_window` when set."""
+    width_order: Literal[1, 2] = DEFAULT_SMOOTHING_ORDER
+    """Polynomial order of the width smoother."""
+
+    def half_windows(self, fps: float) -> tuple[int, int]:
+        """(pose, width) half windows in frames at `fps`: the seconds settings rounded, else the frame ones."""
+        pose = self.pose_half_window if self.pose_half_window_s is None else int(round(self.pose_half_window_s * fps))
+        width = self.width_half_window if self.width_half_window_s is None else int(round(self.width_half_window_s * fps))
+        return pose, width
     rotation_iterations: int = Field(default=2, ge=1)
     """Re-linearizations of the tangent-space rotation fit around the current estimate."""
 
@@ -197,12 +220,13 @@ def filter_trajectory(
     keep = np.zeros(n, dtype=bool)
     out_T = np.full((n, 4, 4), np.nan)
     out_width = np.full(n, np.nan)
+    pose_half, width_half = config.half_windows(fps)
     for start, stop in spans:
         keep[start:stop] = True
-        p = _local_linear(positions[start:stop], config.pose_half_window)
-        R = _smooth_rotations(rotations[start:stop], config.pose_half_window, config.rotation_iterations)
+        p = _local_polynomial(positions[start:stop], pose_half, config.pose_order)
+        R = _smooth_rotations(rotations[start:stop], pose_half, config.pose_order, config.rotation_iterations)
         w = widths[start:stop]
-        w_smooth = np.clip(_local_linear(w[:, None], config.width_half_window)[:, 0], w.min(), w.max())
+        w_smooth = np.clip(_local_polynomial(w[:, None], width_half, config.width_order)[:, 0], w.min(), w.max())
         out_T[start:stop] = make_pose(R, p)
         out_width[start:stop] = w_smooth
 
@@ -415,34 +439,42 @@ def _windows(n: int, half_window: int) -> tuple[np.ndarray, np.ndarray]:
     return index, (index - np.arange(n)[:, None]).astype(np.float64)
 
 
-def _fit_at_zero(offsets: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """Least-squares line through `values (n, W, D)` at `offsets (n, W)`, evaluated at offset 0: (n, D)."""
-    u_mean = offsets.mean(axis=1)
-    v_mean = values.mean(axis=1)
-    du = offsets - u_mean[:, None]
-    denom = np.sum(du * du, axis=1)
-    slope = np.sum(du[..., None] * (values - v_mean[:, None]), axis=1) / np.where(denom > 0, denom, 1.0)[:, None]
-    return v_mean - slope * u_mean[:, None]
+def _weights_at_zero(offsets: np.ndarray, order: int) -> np.ndarray:
+    """(n, W) weights: least-squares polynomial of `order` through a window at `offsets (n, W)`, at offset 0.
+
+    Row i of the result dotted with window values gives the fitted polynomial's value at the
+    frame itself (Savitzky-Golay coefficients; one-sided windows at the ends get their own).
+    The order is lowered for windows too short to determine it.
+    """
+    order = min(order, offsets.shape[1] - 1)
+    design = offsets[..., None] ** np.arange(order + 1)              # (n, W, order + 1)
+    return np.linalg.pinv(design)[:, 0, :]                           # row of the constant term
 
 
-def _local_linear(values: np.ndarray, half_window: int) -> np.ndarray:
-    """Order-1 Savitzky-Golay smoothing of `values (n, D)` with one-sided windows at the ends."""
+def _fit_at_zero(offsets: np.ndarray, values: np.ndarray, order: int) -> np.ndarray:
+    """Least-squares polynomial through `values (n, W, D)` at `offsets (n, W)`, evaluated at offset 0: (n, D)."""
+    return np.einsum("nw,nwd->nd", _weights_at_zero(offsets, order), values)
+
+
+def _local_polynomial(values: np.ndarray, half_window: int, order: int) -> np.ndarray:
+    """Savitzky-Golay smoothing of `values (n, D)` (polynomial `order`) with one-sided windows at the ends."""
     n = values.shape[0]
     if half_window == 0 or n < 3:
         return values.copy()
     index, offsets = _windows(n, half_window)
-    return _fit_at_zero(offsets, values[index])
+    return _fit_at_zero(offsets, values[index], order)
 
 
-def _smooth_rotations(rotations: np.ndarray, half_window: int, iterations: int) -> np.ndarray:
-    """Tangent-space local-linear smoothing of rotations `(n, 3, 3)` (see module docstring)."""
+def _smooth_rotations(rotations: np.ndarray, half_window: int, order: int, iterations: int) -> np.ndarray:
+    """Tangent-space local-polynomial smoothing of rotations `(n, 3, 3)` (see module docstring)."""
     n = rotations.shape[0]
     if half_window == 0 or n < 3:
         return rotations.copy()
     index, offsets = _windows(n, half_window)
+    weights = _weights_at_zero(offsets, order)
     estimate = rotations.copy()
     for _ in range(iterations):
         # log(R_ref^T R_i) for every frame's window, around that frame's current estimate
         tangent = matrix_to_axis_angle(np.swapaxes(estimate, 1, 2)[:, None] @ rotations[index])
-        estimate = estimate @ axis_angle_to_matrix(_fit_at_zero(offsets, tangent))
+        estimate = estimate @ axis_angle_to_matrix(np.einsum("nw,nwd->nd", weights, tangent))
     return estimate

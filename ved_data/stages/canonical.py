@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from ved_data import artifacts
-from ved_data.canonical_view import draw_points, episode_background, fill_embodiment
+from ved_data.canonical_view import canonical_depth, draw_points, episode_background, fill_embodiment, masked_median
 from ved_data.capture import CaptureMeta, read_color, read_depth_raw
 from ved_data.cer import CER_DESIGNS, GripperGeometry, cer_points
 from ved_data.errors import StageError
@@ -30,6 +30,7 @@ logger = logging.getLogger(__name__)
 
 VARIANTS = ("mask+cer", "mask", "cer", "vanilla")
 MAX_BACKGROUND_FRAMES = 60
+MM_PER_M = 1000.0
 
 
 def gripper_geometry(recipe: Recipe) -> GripperGeometry:
@@ -39,7 +40,7 @@ def gripper_geometry(recipe: Recipe) -> GripperGeometry:
 
 class CanonicalStage(Stage):
     name = "canonical"
-    version = 1
+    version = 2
     depends_on = ("ingest", "masks", "actions")
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
@@ -78,13 +79,14 @@ class CanonicalStage(Stage):
             depth = read_depth_raw(Path(frames["depth_path"][row]), index).astype(np.float32) * np.float32(meta.depth_scale)
             return color, depth
 
-        background = seen = None
+        background = seen = background_depth = None
         if remove_embodiment:
-            sample = kept[np.linspace(0, len(kept) - 1, min(len(kept), MAX_BACKGROUND_FRAMES)).round().astype(int)]
-            colors = np.stack([load(int(r))[0] for r in np.unique(sample)])
-            background, seen = episode_background(colors, masks[np.unique(sample)])
+            sample = np.unique(kept[np.linspace(0, len(kept) - 1, min(len(kept), MAX_BACKGROUND_FRAMES)).round().astype(int)])
+            loaded = [load(int(r)) for r in sample]
+            background, seen = episode_background(np.stack([c for c, _ in loaded]), masks[sample])
+            background_depth, _ = masked_median(np.stack([d for _, d in loaded]), masks[sample])
 
-        clouds, labels, views = [], [], []
+        clouds, labels, views, depth_views = [], [], [], []
         for row in kept:
             color, depth = load(int(row))
             mask = masks[row] if remove_embodiment else None
@@ -92,6 +94,7 @@ class CanonicalStage(Stage):
             cloud = [np.concatenate([xyz, rgb], axis=1)]
             label = [np.full(len(xyz), LABEL_SCENE, dtype=np.uint8)]
             view = fill_embodiment(color, masks[row], background, seen) if remove_embodiment else color
+            cer = None
             if add_cer:
                 pose = actions["pose"][row].astype(np.float64)
                 width = float(actions["width"][row])
@@ -103,7 +106,9 @@ class CanonicalStage(Stage):
             clouds.append(np.concatenate(cloud, axis=0))
             labels.append(np.concatenate(label))
             views.append(view)
+            view_depth = canonical_depth(depth, mask, background_depth, cer, intrinsics, voxel)
+            depth_views.append(np.round(view_depth * MM_PER_M).clip(0, np.iinfo(np.uint16).max).astype(np.uint16))
             ctx.count("scene_points_total", len(xyz))
         artifacts.write_clouds(ctx.output / artifacts.CLOUDS_FILE, frames["frame_index"][kept], clouds, labels)
-        np.savez_compressed(ctx.output / artifacts.VIEWS_FILE, images=np.stack(views))
+        np.savez_compressed(ctx.output / artifacts.VIEWS_FILE, images=np.stack(views), depth_mm=np.stack(depth_views))
         ctx.count("frames", len(kept))

@@ -58,8 +58,6 @@ class ExportStage(Stage):
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
         recipe, options = ctx.recipe, ctx.options
-        if options.with_depth:
-            raise StageError("--with-depth is not available yet: the canonical depth view is not built")
         episodes = sorted({key.split("/")[0] for key in ctx.inputs})
         metas = {ep: CaptureMeta.model_validate_json((ctx.inputs[f"{ep}/ingest"] / artifacts.CAPTURE_COPY).read_text()) for ep in episodes}
         fps_values = {round(m.fps, 6) for m in metas.values()}
@@ -91,7 +89,8 @@ class ExportStage(Stage):
                     actions = artifacts.load_table(ctx.inputs[f"{episode}/actions"] / artifacts.ACTIONS_TABLE)
                     clouds = artifacts.CloudSequence(ctx.inputs[f"{episode}/canonical"] / artifacts.CLOUDS_FILE)
                     views_path = ctx.inputs[f"{episode}/canonical"] / artifacts.VIEWS_FILE
-                    views = np.load(views_path)["images"] if views_path.is_file() else None
+                    with np.load(views_path) as stored:
+                        views, depth_views = stored["images"], stored["depth_mm"]
                     kept = np.flatnonzero(actions["kept"])
                     if len(kept) != len(clouds):
                         raise StageError(f"{episode}: {len(kept)} kept frames but {len(clouds)} clouds")
@@ -104,10 +103,9 @@ class ExportStage(Stage):
                             points, labels = clouds[cloud_index]
                             flat, packed_labels, subsampled = pack_cloud(points, labels, recipe.export.num_points, seed=global_index)
                             frames_subsampled += int(subsampled)
-                            raw_rgb = read_color(Path(frames["color_path"][frame_row]), frame_number)
                             state = actions["state"][frame_row].astype(np.float32)
                             frame: dict[str, Any] = {
-                                image_key: views[cloud_index] if views is not None else raw_rgb,
+                                image_key: views[cloud_index],
                                 "action": actions["action_cam"][frame_row].astype(np.float32),
                                 "point_cloud": flat,
                                 "point_cloud_label": packed_labels,
@@ -119,8 +117,12 @@ class ExportStage(Stage):
                             }
                             if with_state:
                                 frame["observation.state"] = state
+                            if options.with_depth:
+                                frame[f"{image_key}_depth"] = depth_views[cloud_index][:, :, None]
                             if options.keep_original_views:
-                                frame[f"original.images.{recipe.export.camera_key}"] = raw_rgb
+                                frame[f"original.images.{recipe.export.camera_key}"] = read_color(
+                                    Path(frames["color_path"][frame_row]), frame_number
+                                )
                             dataset.add_frame(frame)
                             global_index += 1
                         dataset.save_episode()

@@ -19,11 +19,20 @@ SCENE_SHARE = 3
 PLOTS_SHARE = 1
 LEFT_COLUMN_SHARE = 2
 RIGHT_COLUMN_SHARE = 3
+# Initial 3D eye: above and behind the camera (camera frame, y down), looking into the workspace.
+EYE_POSITION_M = (0.6, -0.8, -0.45)
+EYE_TARGET_M = (0.0, 0.0, 0.8)
+EYE_UP = (0.0, -1.0, 0.0)
 
 
 def _scene_and_plots() -> rrb.Vertical:
     return rrb.Vertical(
-        rrb.Spatial3DView(origin=E.WORLD, contents=["$origin/**", f"- {E.DEPTH}"], name="scene (camera frame)"),
+        rrb.Spatial3DView(
+            origin=E.WORLD,
+            contents=["$origin/**", f"- {E.DEPTH}"],
+            name="scene (camera frame)",
+            eye_controls=rrb.EyeControls3D(position=EYE_POSITION_M, look_target=EYE_TARGET_M, eye_up=EYE_UP),
+        ),
         rrb.Horizontal(
             rrb.TimeSeriesView(origin=E.PLOTS, contents=[E.PHASE_PLOT, E.RECOVERY_PLOT], name="phase · recovery eligible"),
             rrb.TimeSeriesView(origin=E.WIDTH_PLOTS, name="gripper width (m)"),

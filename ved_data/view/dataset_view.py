@@ -91,7 +91,7 @@ def log_dataset_episode(rec: rr.RecordingStream, dataset: Path, episode_index: i
     crop = provenance.get("workspace_crop")
     if crop:
         lo, hi = np.asarray(crop["min"]), np.asarray(crop["max"])
-        rec.log(E.WORKSPACE_BOX, rr.Boxes3D(mins=[lo], sizes=[hi - lo], colors=[E.WORKSPACE_COLOR], labels=["workspace crop"]), static=True)
+        rec.log(E.WORKSPACE_BOX, rr.Boxes3D(mins=[lo], sizes=[hi - lo], colors=[E.WORKSPACE_COLOR], radii=E.LINE_RADIUS_M, fill_mode=rr.components.FillMode.MajorWireframe), static=True)
     rec.log(E.PHASE_PLOT, rr.SeriesLines(names="phase (0 approach … 4 retreat)"), static=True)
     rec.log(E.RECOVERY_PLOT, rr.SeriesLines(names="recovery eligible"), static=True)
     rec.log(E.WIDTH_FILTERED_PLOT, rr.SeriesLines(names="CER width (m)", colors=[E.TRAJECTORY_FILTERED_COLOR]), static=True)

@@ -145,7 +145,7 @@ def log_static(rec: rr.RecordingStream, data: EpisodeArtifacts) -> None:
     box = data.workspace_box
     rec.log(
         E.WORKSPACE_BOX,
-        rr.Boxes3D(mins=[box.min], sizes=[box.max_array - box.min_array], colors=[E.WORKSPACE_COLOR], labels=["workspace crop"]),
+        rr.Boxes3D(mins=[box.min], sizes=[box.max_array - box.min_array], colors=[E.WORKSPACE_COLOR], radii=E.LINE_RADIUS_M, fill_mode=rr.components.FillMode.MajorWireframe),
         static=True,
     )
     rec.log(E.PHASE_PLOT, rr.SeriesLines(names="phase (0 approach … 4 retreat)"), static=True)
