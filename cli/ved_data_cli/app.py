@@ -188,7 +188,7 @@ def _human_bytes(size: int) -> str:
 def main() -> None:
     """Console-script entry point: the one place errors are turned into a clear message."""
     try:
-        app(standalone_mode=False)
+        result = app(standalone_mode=False)  # returns typer.Exit's code instead of raising it
     except VedError as error:
         console.print(f"[bold red]error:[/bold red] {error}")
         sys.exit(1)
@@ -204,3 +204,4 @@ def main() -> None:
             error.show()
             sys.exit(error.exit_code)
         raise
+    sys.exit(result if isinstance(result, int) else 0)

@@ -88,6 +88,16 @@ class LiftConfig:
     finger matches the (scaled) MediaPipe bone length within this tolerance: MediaPipe's 3D thumb
     is often centimetres off in depth while the depth sample is right; an occluder in front of the
     tip or background behind it breaks the bone length and is rejected."""
+    occlusion_margin_m: float = 0.02
+    """A fingertip sample nearer the camera than the fitted hand's surface by more than this is
+    taken to be an occluder in front of the tip (the grasped object, or the hand itself when the
+    thumb is tucked behind the palm) and is never used as the tip, whatever its bone length."""
+    max_behind_model_m: float = 0.1
+    """A fingertip sample farther than the fitted surface by up to this is kept: MediaPipe's 3D
+    thumb was measured 4-9 cm too near the camera while the sample was right. Beyond it, the
+    sample is kept only if it keeps the finger's bone length (else it is background)."""
+    occluded_tip_gap_m: float = 0.014
+    """An occluded tip lies at least this far behind its occluder (about a fingertip's thickness)."""
     joint_radius_m: tuple[float, ...] = field(default_factory=lambda: HAND_JOINT_RADIUS_M)
     seed: int = 0
     """RANSAC seed, so that re-runs give identical results."""
@@ -383,6 +393,35 @@ def _fingertips_kinematically_consistent(measured: np.ndarray, world: np.ndarray
     return consistent
 
 
+def _fingertip_points(pixels: np.ndarray, measured: np.ndarray, predicted: np.ndarray,
+                      agrees: np.ndarray, K: Iterable[float], config: LiftConfig) -> np.ndarray:
+    """``(F, 3)`` fingertip surface points from ``(F, 2)`` pixels, ``(F, 3)`` samples (NaN = none),
+    ``(F, 3)`` fitted-model surface points and ``(F,)`` bool agreement of sample and model.
+
+    Why not simply the fit where the sample disagrees: MediaPipe's 3D thumb is centimetres off
+    (laterally and in depth) while its 2-D landmark is usually within ~1 cm, and a thumb hidden
+    behind the grasped object or the palm gives a sample on the *occluder*, which can even keep
+    the thumb's bone length when its IP joint is hidden too. So, along each tip's camera ray:
+
+    - the sample is kept unless it is nearer than the model by more than ``occlusion_margin_m``
+      (an occluder) or farther by more than ``max_behind_model_m`` without the bone-length
+      agreement (background);
+    - otherwise the tip is put on the ray through its 2-D landmark at the model's depth, pushed
+      behind the occluder (``occluded_tip_gap_m``) when the sample shows one in front.
+    """
+    depth_gap = measured[:, 2] - predicted[:, 2]
+    with np.errstate(invalid="ignore"):
+        occluded = depth_gap < -config.occlusion_margin_m
+        trusted = np.isfinite(depth_gap) & ~occluded & ((depth_gap <= config.max_behind_model_m) | agrees)
+        depth = np.where(occluded, np.maximum(predicted[:, 2], measured[:, 2] + config.occluded_tip_gap_m),
+                         predicted[:, 2])
+    on_ray = np.full_like(predicted, np.nan)
+    good_px = np.all(np.isfinite(pixels), axis=1) & np.isfinite(depth)
+    on_ray[good_px] = backproject(pixels[good_px], depth[good_px], K)
+    on_ray = np.where(good_px[:, None], on_ray, predicted)
+    return np.where(trusted[:, None], measured, on_ray)
+
+
 def lift_landmarks(landmarks_px: np.ndarray, world_landmarks: np.ndarray, depth_m: np.ndarray,
                    K: Iterable[float], config: LiftConfig | None = None) -> LiftResult:
     """Camera-frame metric 3D hand landmarks for one frame.
@@ -432,7 +471,8 @@ def lift_landmarks(landmarks_px: np.ndarray, world_landmarks: np.ndarray, depth_
     surface = np.where(agrees[:, None], measured, predicted_surface)
     landmarks_cam = joints.copy()
     tips = list(FINGERTIP_IDS)
-    landmarks_cam[tips] = surface[tips]
+    landmarks_cam[tips] = _fingertip_points(landmarks_px[tips], measured[tips], predicted_surface[tips],
+                                            agrees[tips], K, config)
 
     flag = FrameFlag.OK
     num_inliers = int(inliers.sum())

@@ -448,7 +448,10 @@ def _weights_at_zero(offsets: np.ndarray, order: int) -> np.ndarray:
     """
     order = min(order, offsets.shape[1] - 1)
     design = offsets[..., None] ** np.arange(order + 1)              # (n, W, order + 1)
-    return np.linalg.pinv(design)[:, 0, :]                           # row of the constant term
+    reach = np.abs(offsets).max(axis=1, keepdims=True) + 1.0
+    sqrt_w = np.sqrt((1.0 - (np.abs(offsets) / reach) ** 3) ** 3)   # tricube, > 0 inside the window
+    weighted = np.linalg.pinv(design * sqrt_w[..., None])            # (n, order + 1, W)
+    return weighted[:, 0, :] * sqrt_w                                # row of the constant term
 
 
 def _fit_at_zero(offsets: np.ndarray, values: np.ndarray, order: int) -> np.ndarray:

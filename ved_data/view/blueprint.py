@@ -58,7 +58,7 @@ def episode_blueprint() -> rrb.Blueprint:
     )
     return rrb.Blueprint(
         rrb.Horizontal(left, _scene_and_plots(), column_shares=[LEFT_COLUMN_SHARE, RIGHT_COLUMN_SHARE]),
-        rrb.TimePanel(timeline=E.FRAME_TIMELINE),
+        rrb.TimePanel(timeline=E.FRAME_TIMELINE, state="collapsed"),
         collapse_panels=True,
     )
 
@@ -67,6 +67,6 @@ def dataset_blueprint() -> rrb.Blueprint:
     """Layout for an exported LeRobot dataset episode (its image, cloud, CER, action, phase)."""
     return rrb.Blueprint(
         rrb.Horizontal(_camera_view("dataset image"), _scene_and_plots(), column_shares=[LEFT_COLUMN_SHARE, RIGHT_COLUMN_SHARE]),
-        rrb.TimePanel(timeline=E.FRAME_TIMELINE),
+        rrb.TimePanel(timeline=E.FRAME_TIMELINE, state="collapsed"),
         collapse_panels=True,
     )

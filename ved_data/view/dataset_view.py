@@ -92,8 +92,8 @@ def log_dataset_episode(rec: rr.RecordingStream, dataset: Path, episode_index: i
     if crop:
         lo, hi = np.asarray(crop["min"]), np.asarray(crop["max"])
         rec.log(E.WORKSPACE_BOX, rr.Boxes3D(mins=[lo], sizes=[hi - lo], colors=[E.WORKSPACE_COLOR], radii=E.LINE_RADIUS_M, fill_mode=rr.components.FillMode.MajorWireframe), static=True)
-    rec.log(E.PHASE_PLOT, rr.SeriesLines(names="phase (0 approach … 4 retreat)"), static=True)
-    rec.log(E.RECOVERY_PLOT, rr.SeriesLines(names="recovery eligible"), static=True)
+    rec.log(E.PHASE_PLOT, rr.SeriesLines(names="phase (0 approach … 4 retreat)", colors=[E.PHASE_COLOR]), static=True)
+    rec.log(E.RECOVERY_PLOT, rr.SeriesLines(names="recovery eligible", colors=[E.RECOVERY_COLOR]), static=True)
     rec.log(E.WIDTH_FILTERED_PLOT, rr.SeriesLines(names="CER width (m)", colors=[E.TRAJECTORY_FILTERED_COLOR]), static=True)
     image_keys = [k for k in lerobot.meta.features if k.startswith(IMAGE_PREFIX)]
     items = [lerobot[i] for i in range(len(lerobot))]
@@ -105,7 +105,7 @@ def log_dataset_episode(rec: rr.RecordingStream, dataset: Path, episode_index: i
         rec.set_time(E.TIME_TIMELINE, duration=float(item["timestamp"]))
         for key in image_keys:
             entity = E.RGB if key == image_keys[0] else f"{E.CAMERA}/{key.removeprefix(IMAGE_PREFIX)}"
-            rec.log(entity, rr.Image(_image_hwc(item[key])).compress(jpeg_quality=E.JPEG_QUALITY))
+            rec.log(entity, rr.Image(_image_hwc(item[key]), draw_order=E.IMAGE_DRAW_ORDER).compress(jpeg_quality=E.JPEG_QUALITY))
         points, labels = unpack_cloud(item["point_cloud"].numpy(), item["point_cloud_label"].numpy())
         scene = points[labels == LABEL_SCENE]
         rec.log(E.SCENE_CLOUD, rr.Points3D(scene[:, :3], colors=E.to_rgb8(scene[:, 3:]), radii=E.CLOUD_POINT_RADIUS_M))

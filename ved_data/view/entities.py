@@ -52,6 +52,14 @@ TRAJECTORY_RAW_COLOR = (255, 150, 0)
 TRAJECTORY_FILTERED_COLOR = (0, 200, 255)
 ACTION_CHUNK_COLOR = (255, 255, 255)
 WORKSPACE_COLOR = (120, 120, 255)
+PHASE_COLOR = (255, 190, 0)
+RECOVERY_COLOR = (0, 210, 120)
+
+# 2D draw order under the pinhole (higher is drawn on top): image, mask, skeleton, landmarks.
+IMAGE_DRAW_ORDER = 0.0
+MASK_DRAW_ORDER = 1.0
+SKELETON_DRAW_ORDER = 2.0
+LANDMARK_DRAW_ORDER = 3.0
 
 MASK_CLASS_ID = 1  # SegmentationImage class of the embodiment pixels (0 = background)
 GRIPPER_AXIS_LENGTH_M = 0.05

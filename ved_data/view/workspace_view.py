@@ -148,8 +148,8 @@ def log_static(rec: rr.RecordingStream, data: EpisodeArtifacts) -> None:
         rr.Boxes3D(mins=[box.min], sizes=[box.max_array - box.min_array], colors=[E.WORKSPACE_COLOR], radii=E.LINE_RADIUS_M, fill_mode=rr.components.FillMode.MajorWireframe),
         static=True,
     )
-    rec.log(E.PHASE_PLOT, rr.SeriesLines(names="phase (0 approach … 4 retreat)"), static=True)
-    rec.log(E.RECOVERY_PLOT, rr.SeriesLines(names="recovery eligible"), static=True)
+    rec.log(E.PHASE_PLOT, rr.SeriesLines(names="phase (0 approach … 4 retreat)", colors=[E.PHASE_COLOR]), static=True)
+    rec.log(E.RECOVERY_PLOT, rr.SeriesLines(names="recovery eligible", colors=[E.RECOVERY_COLOR]), static=True)
     rec.log(E.WIDTH_RAW_PLOT, rr.SeriesLines(names="raw width (m)", colors=[E.TRAJECTORY_RAW_COLOR]), static=True)
     rec.log(E.WIDTH_FILTERED_PLOT, rr.SeriesLines(names="filtered width (m)", colors=[E.TRAJECTORY_FILTERED_COLOR]), static=True)
     if data.gripper is not None:
@@ -166,7 +166,7 @@ def log_static(rec: rr.RecordingStream, data: EpisodeArtifacts) -> None:
 
 def log_images(rec: rr.RecordingStream, color: np.ndarray, depth_raw: np.ndarray, depth_scale: float) -> None:
     """RGB (JPEG-compressed) and depth (raw uint16 with its scale) under the pinhole."""
-    rec.log(E.RGB, rr.Image(color).compress(jpeg_quality=E.JPEG_QUALITY))
+    rec.log(E.RGB, rr.Image(color, draw_order=E.IMAGE_DRAW_ORDER).compress(jpeg_quality=E.JPEG_QUALITY))
     rec.log(E.DEPTH, rr.DepthImage(depth_raw, meter=1.0 / depth_scale))
 
 
@@ -183,8 +183,8 @@ def log_hand(rec: rr.RecordingStream, landmarks: dict[str, np.ndarray], row: int
     pixels = landmarks["landmarks_px"][row].astype(np.float32)
     points = landmarks["landmarks_cam"][row].astype(np.float32)
     ids = np.arange(len(pixels))
-    rec.log(E.LANDMARKS_2D, rr.Points2D(pixels, radii=E.LANDMARK_RADIUS_PX, colors=E.LANDMARK_COLOR, keypoint_ids=ids))
-    rec.log(E.SKELETON_2D, rr.LineStrips2D(E.hand_strips(pixels), colors=E.SKELETON_COLOR))
+    rec.log(E.LANDMARKS_2D, rr.Points2D(pixels, radii=E.LANDMARK_RADIUS_PX, colors=E.LANDMARK_COLOR, keypoint_ids=ids, draw_order=E.LANDMARK_DRAW_ORDER))
+    rec.log(E.SKELETON_2D, rr.LineStrips2D(E.hand_strips(pixels), colors=E.SKELETON_COLOR, draw_order=E.SKELETON_DRAW_ORDER))
     rec.log(E.LANDMARKS_3D, rr.Points3D(points, radii=E.LANDMARK_RADIUS_M, colors=E.LANDMARK_COLOR, keypoint_ids=ids))
     rec.log(E.SKELETON_3D, rr.LineStrips3D(E.hand_strips(points), colors=E.SKELETON_COLOR, radii=E.LINE_RADIUS_M))
 
@@ -193,7 +193,7 @@ def log_mask(
     rec: rr.RecordingStream, mask: np.ndarray, color: np.ndarray, depth_m: np.ndarray, data: EpisodeArtifacts
 ) -> None:
     """The mask as a segmentation overlay, and the pixels it removes as a 3D cloud (in the crop)."""
-    rec.log(E.MASK, rr.SegmentationImage(mask.astype(np.uint8) * np.uint8(E.MASK_CLASS_ID), opacity=0.5))
+    rec.log(E.MASK, rr.SegmentationImage(mask.astype(np.uint8) * np.uint8(E.MASK_CLASS_ID), draw_order=E.MASK_DRAW_ORDER))
     removed, _ = rgbd_to_points(color, depth_m, data.intrinsics, ~mask, data.workspace_box)
     rec.log(E.EMBODIMENT_CLOUD, rr.Points3D(removed, colors=E.EMBODIMENT_COLOR, radii=E.CLOUD_POINT_RADIUS_M))
 
