@@ -128,6 +128,11 @@ class FilterConfig(BaseModel):
     smooths over the same time at any frame rate; overrides `pose_half_window` when set."""
     pose_order: Literal[1, 2] = DEFAULT_SMOOTHING_ORDER
     """Polynomial order of the pose smoother (1 = local line, 2 = local parabola)."""
+    rotation_half_window: int | None = Field(default=None, ge=0)
+    """Half window (frames) of the rotation smoother when it should differ from the position's
+    (orientation from landmarks is far noisier than position); None = `pose_half_window`."""
+    rotation_order: Literal[1, 2] | None = None
+    """Polynomial order of the rotation smoother; None = `pose_order`."""
     width_half_window: int = Field(default=DEFAULT_WIDTH_HALF_WINDOW, ge=0)
     """Half window (frames) of the width smoother (smaller, to keep grasp timing sharp)."""
     width_half_window_s: float | None = Field(default=None, ge=0)
@@ -135,11 +140,12 @@ class FilterConfig(BaseModel):
     width_order: Literal[1, 2] = DEFAULT_SMOOTHING_ORDER
     """Polynomial order of the width smoother."""
 
-    def half_windows(self, fps: float) -> tuple[int, int]:
-        """(pose, width) half windows in frames at `fps`: the seconds settings rounded, else the frame ones."""
+    def half_windows(self, fps: float) -> tuple[int, int, int]:
+        """(position, rotation, width) half windows in frames at `fps` (seconds settings rounded, else frames)."""
         pose = self.pose_half_window if self.pose_half_window_s is None else int(round(self.pose_half_window_s * fps))
+        rotation = pose if self.rotation_half_window is None else self.rotation_half_window
         width = self.width_half_window if self.width_half_window_s is None else int(round(self.width_half_window_s * fps))
-        return pose, width
+        return pose, rotation, width
     rotation_iterations: int = Field(default=2, ge=1)
     """Re-linearizations of the tangent-space rotation fit around the current estimate."""
 
@@ -220,11 +226,12 @@ def filter_trajectory(
     keep = np.zeros(n, dtype=bool)
     out_T = np.full((n, 4, 4), np.nan)
     out_width = np.full(n, np.nan)
-    pose_half, width_half = config.half_windows(fps)
+    pose_half, rotation_half, width_half = config.half_windows(fps)
+    rotation_order = config.pose_order if config.rotation_order is None else config.rotation_order
     for start, stop in spans:
         keep[start:stop] = True
         p = _local_polynomial(positions[start:stop], pose_half, config.pose_order)
-        R = _smooth_rotations(rotations[start:stop], pose_half, config.pose_order, config.rotation_iterations)
+        R = _smooth_rotations(rotations[start:stop], rotation_half, rotation_order, config.rotation_iterations)
         w = widths[start:stop]
         w_smooth = np.clip(_local_polynomial(w[:, None], width_half, config.width_order)[:, 0], w.min(), w.max())
         out_T[start:stop] = make_pose(R, p)

@@ -137,8 +137,8 @@ def log_static(rec: rr.RecordingStream, data: EpisodeArtifacts) -> None:
         rr.Pinhole(image_from_camera=K.matrix, resolution=[K.width, K.height], camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.1),
         static=True,
     )
-    rec.log(
-        E.MASK,
+    rec.log(  # on the camera (the mask's parent): the viewer looks annotation contexts up among ancestors
+        E.CAMERA,
         rr.AnnotationContext([(0, "background", (0, 0, 0, 0)), (E.MASK_CLASS_ID, "embodiment", E.MASK_RGBA)]),
         static=True,
     )
@@ -193,7 +193,7 @@ def log_mask(
     rec: rr.RecordingStream, mask: np.ndarray, color: np.ndarray, depth_m: np.ndarray, data: EpisodeArtifacts
 ) -> None:
     """The mask as a segmentation overlay, and the pixels it removes as a 3D cloud (in the crop)."""
-    rec.log(E.MASK, rr.SegmentationImage(mask.astype(np.uint8) * np.uint8(E.MASK_CLASS_ID), draw_order=E.MASK_DRAW_ORDER))
+    rec.log(E.MASK, rr.SegmentationImage(mask.astype(np.uint8) * np.uint8(E.MASK_CLASS_ID), opacity=E.MASK_OPACITY, draw_order=E.MASK_DRAW_ORDER))
     removed, _ = rgbd_to_points(color, depth_m, data.intrinsics, ~mask, data.workspace_box)
     rec.log(E.EMBODIMENT_CLOUD, rr.Points3D(removed, colors=E.EMBODIMENT_COLOR, radii=E.CLOUD_POINT_RADIUS_M))
 
