@@ -228,11 +228,12 @@ def test_dataloader_with_workers_and_a_seed_is_reproducible(example_dataset, bas
     eligible = np.flatnonzero(np.asarray(base.hf_dataset.with_format("numpy")["recovery_eligible"]).reshape(-1))[:6]
 
     def dataset(seed: int):
-        # a fresh dataset per loader: a video decoder opened in this process must not be forked into workers
         fresh = LeRobotDataset(repo_id, root=root, delta_timestamps=chunk_delta_timestamps(10, CHUNK))
         return torch.utils.data.Subset(AugmentedDataset(fresh, ConfigDecorrelationAugment(geometry, AugmentConfig(p=1.0)), seed=seed), eligible.tolist())
 
-    first, again, serial, other = _batches(dataset(11), 2), _batches(dataset(11), 2), _batches(dataset(11), 0), _batches(dataset(12), 2)
+    # workers first: lerobot keeps opened video decoders process-wide, and forked workers must not inherit them
+    first, again, other = _batches(dataset(11), 2), _batches(dataset(11), 2), _batches(dataset(12), 2)
+    serial = _batches(dataset(11), 0)
     for x, y, z in zip(first, again, serial):
         for key in x:
             assert torch.equal(x[key], y[key]) and torch.equal(x[key], z[key]), key

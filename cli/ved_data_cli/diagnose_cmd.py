@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+from rich import box
 from rich.console import Console
 from rich.table import Table
 
@@ -51,14 +52,17 @@ def register(app: typer.Typer) -> None:
             phase_pairs=_parse_phase_pairs(phase_pairs), rgb=rgb,
         )
         report = run_diagnostic(dataset, policy, config, repo_id=repo_id)
-        table = Table(title=f"cue-conflict diagnostic · {policy}", caption="ΔG, G_E, G_T: means in m; last two: the unconflicted sanity check")
-        for column in ("i (task)", "j (CER)", "N", "EFR", "ΔG", "G_E", "G_T", "o_i: d(â,a_i)", "o_j: d(â,a_j)"):
-            table.add_column(column, justify="left" if column.startswith(("i ", "j ")) else "right", no_wrap=True)
+        table = Table(
+            title=f"cue-conflict diagnostic · {policy}", box=box.SIMPLE_HEAD,
+            caption="i: task phase, j: CER phase; ΔG, G_E, G_T: means (m); d|o_i, d|o_j: the unconflicted sanity check",
+        )
+        for column in ("i", "j", "N", "EFR", "ΔG", "G_E", "G_T", "d|o_i", "d|o_j"):
+            table.add_column(column, justify="left" if column in ("i", "j") else "right", no_wrap=True)
         for row in report["pairs"]:
             table.add_row(
                 Phase(row["phase_i"]).name.lower(), Phase(row["phase_j"]).name.lower(), str(row["n"]), f"{row['efr']:.2f}",
-                f"{row['mean_delta_g']:+.4f}", f"{row['mean_g_e']:+.4f}", f"{row['mean_g_t']:+.4f}",
-                f"{row['sanity_mean_d_task']:.4f}", f"{row['sanity_mean_d_embodiment']:.4f}",
+                f"{row['mean_delta_g']:+.3f}", f"{row['mean_g_e']:+.3f}", f"{row['mean_g_t']:+.3f}",
+                f"{row['sanity_mean_d_task']:.3f}", f"{row['sanity_mean_d_embodiment']:.3f}",
             )
         out.print(table)
         out.print(f"EFR over all {sum(r['n'] for r in report['pairs'])} conflicts: {report['efr_overall']:.2f}"

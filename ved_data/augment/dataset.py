@@ -8,6 +8,11 @@ number of workers (a worker-id-derived stream would change whenever `num_workers
 `set_epoch` before iterating a DataLoader with `persistent_workers=False` (the default): workers
 are forked from the main process's copy each epoch.
 
+Workers and video: lerobot keeps opened video decoders in a process-wide cache, and a decoder
+opened in the main process and inherited by a forked worker fails ("Invalid data found when
+processing input"). So the first sample a forked worker reads gives that worker a fresh, empty
+decoder cache (`_fresh_decoders_after_fork`); the main process's decoders are left alone.
+
 Counters (`outcomes`, and the transform's `rejections`) are per process: with workers, each
 worker counts its own samples; read them with `num_workers=0` or from `bench_augment`.
 """
@@ -15,6 +20,7 @@ worker counts its own samples; read them with `num_workers=0` or from `bench_aug
 from __future__ import annotations
 
 import logging
+import os
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -52,6 +58,7 @@ class AugmentedDataset(torch.utils.data.Dataset):
         self.seed = int(seed)
         self.epoch = 0
         self.outcomes: Counter[str] = Counter()
+        self._pid = os.getpid()
 
     def set_epoch(self, epoch: int) -> None:
         """Draw different perturbations in a new epoch (same ones again for the same epoch)."""
@@ -61,10 +68,20 @@ class AugmentedDataset(torch.utils.data.Dataset):
         return len(self.base)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
+        if os.getpid() != self._pid:
+            _fresh_decoders_after_fork()
+            self._pid = os.getpid()
         item = self.base[index]
         augmented, outcome = self.augment(item, sample_rng(self.seed, self.epoch, index))
         self.outcomes[outcome.value] += 1
         return augmented
+
+
+def _fresh_decoders_after_fork() -> None:
+    """Give this (forked) process its own empty lerobot video-decoder cache."""
+    from lerobot.datasets import video_utils
+
+    video_utils._default_decoder_cache = video_utils.VideoDecoderCache()
 
 
 def open_augmented_dataset(

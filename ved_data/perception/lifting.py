@@ -41,6 +41,9 @@ logger = logging.getLogger(__name__)
 
 #: Landmark indices of the five fingertips (thumb, index, middle, ring, pinky).
 FINGERTIP_IDS = (4, 8, 12, 16, 20)
+THUMB_TIP = 4
+#: Landmarks a visible thumb tip may legitimately touch (pinch): the index DIP and tip.
+THUMB_PINCH_PARTNERS = (7, 8)
 #: Distance (m) from each landmark's joint centre to the visible skin, MediaPipe order: wrist;
 #: thumb CMC, MCP, IP, tip; then index, middle, ring, pinky MCP, PIP, DIP, tip. Typical adult values.
 HAND_JOINT_RADIUS_M: tuple[float, ...] = (
@@ -96,8 +99,18 @@ class LiftConfig:
     """A fingertip sample farther than the fitted surface by up to this is kept: MediaPipe's 3D
     thumb was measured 4-9 cm too near the camera while the sample was right. Beyond it, the
     sample is kept only if it keeps the finger's bone length (else it is background)."""
+    thumb_on_finger_m: float = 0.03
+    """A thumb-tip sample this close to the sample of an index-to-pinky landmark (other than the
+    index DIP and tip, which a pinching thumb touches) lies on that finger: the thumb is tucked
+    behind the hand. On the synthetic benchmark a seen thumb tip was >= 48 mm from all of them,
+    a thumb tip sampled on the index finger 7-22 mm."""
     occluded_tip_gap_m: float = 0.014
     """An occluded tip lies at least this far behind its occluder (about a fingertip's thickness)."""
+    tip_offset_frames: int = 6
+    """Episode self-calibration: a hidden fingertip takes the median offset (in the hand frame)
+    between its measured and modelled position over this many nearest frames where it was
+    seen, because MediaPipe's error on a finger (the thumb above all) is largely a steady
+    shape error; 0 disables it."""
     joint_radius_m: tuple[float, ...] = field(default_factory=lambda: HAND_JOINT_RADIUS_M)
     seed: int = 0
     """RANSAC seed, so that re-runs give identical results."""
@@ -137,6 +150,11 @@ class LiftResult:
     num_inliers: int
     flag: int
     scale: float = float("nan")
+    tip_measured: np.ndarray = field(default_factory=lambda: np.zeros(NUM_LANDMARKS, dtype=bool))
+    """``(21,)`` bool, True at fingertips whose output is the depth sample itself."""
+    tip_occluded: np.ndarray = field(default_factory=lambda: np.zeros(NUM_LANDMARKS, dtype=bool))
+    """``(21,)`` bool, True at fingertips whose sample lies on another part of the hand in front
+    (the thumb tip on another finger, see ``thumb_on_finger_m``)."""
 
     @property
     def valid(self) -> bool:
@@ -393,10 +411,20 @@ def _fingertips_kinematically_consistent(measured: np.ndarray, world: np.ndarray
     return consistent
 
 
+def thumb_sample_on_other_finger(measured: np.ndarray, config: LiftConfig) -> bool:
+    """True when the ``(21, 3)`` samples put the thumb tip on another finger (see ``thumb_on_finger_m``)."""
+    others = np.setdiff1d(np.arange(5, NUM_LANDMARKS), THUMB_PINCH_PARTNERS)
+    distance = np.linalg.norm(measured[others] - measured[THUMB_TIP], axis=1)
+    return bool(np.isfinite(distance).any() and np.nanmin(distance) < config.thumb_on_finger_m)
+
+
 def _fingertip_points(pixels: np.ndarray, measured: np.ndarray, predicted: np.ndarray,
-                      agrees: np.ndarray, K: Iterable[float], config: LiftConfig) -> np.ndarray:
+                      agrees: np.ndarray, on_occluder: np.ndarray, K: Iterable[float], config: LiftConfig
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(F, 3)`` fingertip surface points from ``(F, 2)`` pixels, ``(F, 3)`` samples (NaN = none),
-    ``(F, 3)`` fitted-model surface points and ``(F,)`` bool agreement of sample and model.
+    ``(F, 3)`` fitted-model surface points, ``(F,)`` bool agreement of sample and model and
+    ``(F,)`` bool samples known to lie on an occluder; also returns which tips kept their sample
+    and which were found occluded, both ``(F,)`` bool.
 
     Why not simply the fit where the sample disagrees: MediaPipe's 3D thumb is centimetres off
     (laterally and in depth) while its 2-D landmark is usually within ~1 cm, and a thumb hidden
@@ -404,22 +432,31 @@ def _fingertip_points(pixels: np.ndarray, measured: np.ndarray, predicted: np.nd
     the thumb's bone length when its IP joint is hidden too. So, along each tip's camera ray:
 
     - the sample is kept unless it is nearer than the model by more than ``occlusion_margin_m``
-      (an occluder) or farther by more than ``max_behind_model_m`` without the bone-length
-      agreement (background);
+      or lies on another finger (``on_occluder``: an occluder), or is farther by more than
+      ``max_behind_model_m`` without the bone-length agreement (background);
     - otherwise the tip is put on the ray through its 2-D landmark at the model's depth, pushed
       behind the occluder (``occluded_tip_gap_m``) when the sample shows one in front.
     """
     depth_gap = measured[:, 2] - predicted[:, 2]
     with np.errstate(invalid="ignore"):
-        occluded = depth_gap < -config.occlusion_margin_m
+        occluded = np.isfinite(depth_gap) & ((depth_gap < -config.occlusion_margin_m) | on_occluder)
         trusted = np.isfinite(depth_gap) & ~occluded & ((depth_gap <= config.max_behind_model_m) | agrees)
-        depth = np.where(occluded, np.maximum(predicted[:, 2], measured[:, 2] + config.occluded_tip_gap_m),
-                         predicted[:, 2])
-    on_ray = np.full_like(predicted, np.nan)
+    points = np.where(trusted[:, None], measured, _on_ray_behind(pixels, predicted, measured, occluded, K, config))
+    return points, trusted, occluded
+
+
+def _on_ray_behind(pixels: np.ndarray, model: np.ndarray, measured: np.ndarray, occluded: np.ndarray,
+                   K: Iterable[float], config: LiftConfig) -> np.ndarray:
+    """``(F, 3)``: points on the rays through ``(F, 2)`` pixels at the depth of ``(F, 3)`` model
+    points, but at least ``occluded_tip_gap_m`` behind the ``(F, 3)`` samples that are
+    ``occluded`` ``(F,)`` (the sample is on an occluder: the hidden tip is behind it); the model
+    point where the pixel is missing."""
+    with np.errstate(invalid="ignore"):
+        depth = np.where(occluded, np.maximum(model[:, 2], measured[:, 2] + config.occluded_tip_gap_m), model[:, 2])
     good_px = np.all(np.isfinite(pixels), axis=1) & np.isfinite(depth)
+    on_ray = model.copy()
     on_ray[good_px] = backproject(pixels[good_px], depth[good_px], K)
-    on_ray = np.where(good_px[:, None], on_ray, predicted)
-    return np.where(trusted[:, None], measured, on_ray)
+    return on_ray
 
 
 def lift_landmarks(landmarks_px: np.ndarray, world_landmarks: np.ndarray, depth_m: np.ndarray,
@@ -471,8 +508,14 @@ def lift_landmarks(landmarks_px: np.ndarray, world_landmarks: np.ndarray, depth_
     surface = np.where(agrees[:, None], measured, predicted_surface)
     landmarks_cam = joints.copy()
     tips = list(FINGERTIP_IDS)
-    landmarks_cam[tips] = _fingertip_points(landmarks_px[tips], measured[tips], predicted_surface[tips],
-                                            agrees[tips], K, config)
+    on_occluder = np.asarray(tips) == THUMB_TIP
+    on_occluder &= thumb_sample_on_other_finger(measured, config)
+    landmarks_cam[tips], tip_trusted, _ = _fingertip_points(
+        landmarks_px[tips], measured[tips], predicted_surface[tips], agrees[tips], on_occluder, K, config)
+    tip_measured = np.zeros(NUM_LANDMARKS, dtype=bool)
+    tip_measured[tips] = tip_trusted
+    tip_occluded = np.zeros(NUM_LANDMARKS, dtype=bool)
+    tip_occluded[tips] = on_occluder
 
     flag = FrameFlag.OK
     num_inliers = int(inliers.sum())
@@ -482,7 +525,66 @@ def lift_landmarks(landmarks_px: np.ndarray, world_landmarks: np.ndarray, depth_
     pose[:3, :3], pose[:3, 3] = rotation, translation
     return LiftResult(landmarks_cam=landmarks_cam, joints_cam=joints, surface_cam=surface,
                       measured_cam=measured, inliers=inliers, T_cam_hand=pose, residual_m=residual,
-                      num_inliers=num_inliers, flag=int(flag), scale=scale)
+                      num_inliers=num_inliers, flag=int(flag), scale=scale, tip_measured=tip_measured,
+                      tip_occluded=tip_occluded)
+
+
+def _predicted_tip_surface(result: LiftResult, config: LiftConfig) -> np.ndarray:
+    """``(F, 3)`` the fitted model's skin points at the fingertips of one frame."""
+    tips = list(FINGERTIP_IDS)
+    joints = result.joints_cam[tips]
+    return joints - np.asarray(config.joint_radius_m)[tips, None] * _unit_rays(joints)
+
+
+def self_calibrate_hidden_tips(results: list[LiftResult], landmarks_px: np.ndarray, K: Iterable[float],
+                               config: LiftConfig) -> int:
+    """In place: re-place every fingertip that was not measured, using where it was seen in the episode.
+
+    Why: MediaPipe's 3-D error on a finger is mostly a steady shape error (its thumb came out
+    4-6 cm too near the camera on every visible frame of the synthetic benchmark), so the model
+    alone puts a hidden tip centimetres off. Over the frames where a tip *was* measured, its
+    offset from the model in the hand frame, ``R^T (measured - model) / s``, is known; a hidden
+    tip takes the median offset of the ``tip_offset_frames`` nearest such frames, and is then put
+    on the ray through its 2-D landmark at that depth (behind an occluder, see
+    :func:`_on_ray_behind`). Only valid frames calibrate. ``landmarks_px`` is ``(T, 21, 2)``. Returns how many tips moved.
+    """
+    if config.tip_offset_frames <= 0:
+        return 0
+    fitted = np.array([np.all(np.isfinite(r.T_cam_hand)) and r.valid for r in results], dtype=bool)
+    if not fitted.any():
+        return 0
+    frames = np.flatnonzero(fitted)
+    tips = np.asarray(FINGERTIP_IDS)
+    rotation = np.stack([results[t].T_cam_hand[:3, :3] for t in frames])            # (N, 3, 3)
+    scale = np.array([results[t].scale for t in frames])                             # (N,)
+    model = np.stack([_predicted_tip_surface(results[t], config) for t in frames])   # (N, F, 3)
+    measured = np.stack([results[t].measured_cam[tips] for t in frames])             # (N, F, 3)
+    seen = np.stack([results[t].tip_measured[tips] for t in frames])                 # (N, F)
+    occluded = np.stack([results[t].tip_occluded[tips] for t in frames])             # (N, F)
+    offset = np.einsum("nji,nfj->nfi", rotation, measured - model) / scale[:, None, None]
+    moved = 0
+    def calibrated(rows: np.ndarray, seen_rows: np.ndarray, f: int) -> np.ndarray:
+        """(R, 3) model tip points of `rows` moved by the median offset of their nearest `seen_rows`."""
+        distance = np.abs(frames[rows][:, None] - frames[seen_rows][None, :])
+        nearest = np.argsort(distance, axis=1, kind="stable")[:, :config.tip_offset_frames]
+        median_offset = np.median(offset[seen_rows][nearest, f], axis=1)           # (R, 3)
+        return model[rows, f] + scale[rows, None] * np.einsum("rij,rj->ri", rotation[rows], median_offset)
+
+    for f, tip in enumerate(tips):                                                   # five fingertips
+        seen_frames = np.flatnonzero(seen[:, f])
+        hidden = np.setdiff1d(np.arange(frames.size), seen_frames)
+        if seen_frames.size == 0 or hidden.size == 0:
+            continue
+        corrected = calibrated(hidden, seen_frames, f)
+        with np.errstate(invalid="ignore"):
+            in_front = occluded[hidden, f] | (measured[hidden, f, 2] - corrected[:, 2] < -config.occlusion_margin_m)
+        placed = _on_ray_behind(landmarks_px[frames[hidden], tip].astype(np.float64), corrected,
+                                measured[hidden, f], in_front, K, config)
+        for row, t in enumerate(frames[hidden]):
+            results[t].landmarks_cam[tip] = placed[row]
+            results[t].surface_cam[tip] = placed[row]
+        moved += hidden.size
+    return moved
 
 
 def lift_episode(episode: EpisodeLandmarks, depth_frames: Iterable[np.ndarray], K: Iterable[float],
@@ -505,6 +607,7 @@ def lift_episode(episode: EpisodeLandmarks, depth_frames: Iterable[np.ndarray], 
         results.append(lift_landmarks(episode.landmarks_px[t], episode.world_landmarks[t], depth, K, config))
     if len(results) != episode.num_frames:
         raise VedError(f"lift_episode: {len(results)} depth frames for {episode.num_frames} landmark frames")
+    recalibrated = self_calibrate_hidden_tips(results, episode.landmarks_px, K, config)
     flag = np.array([r.flag for r in results], dtype=np.uint8) | episode.flag.astype(np.uint8)
     lifted = EpisodeLift(
         landmarks_cam=np.stack([r.landmarks_cam for r in results]) if results else np.zeros((0, NUM_LANDMARKS, 3)),
@@ -519,7 +622,7 @@ def lift_episode(episode: EpisodeLandmarks, depth_frames: Iterable[np.ndarray], 
         valid=np.asarray(is_valid_flag(flag), dtype=bool),
         scale=np.array([r.scale for r in results], dtype=np.float64),
     )
-    logger.info("lifting: %d frames, %d valid, %d depth_missing, %d fit_residual_high",
+    logger.info("lifting: %d frames, %d valid, %d depth_missing, %d fit_residual_high, %d hidden tips self-calibrated",
                 lifted.num_frames, int(lifted.valid.sum()),
-                int(((flag & FrameFlag.DEPTH_MISSING) > 0).sum()), int(((flag & FrameFlag.FIT_RESIDUAL_HIGH) > 0).sum()))
+                int(((flag & FrameFlag.DEPTH_MISSING) > 0).sum()), int(((flag & FrameFlag.FIT_RESIDUAL_HIGH) > 0).sum()), recalibrated)
     return lifted

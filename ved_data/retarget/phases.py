@@ -9,16 +9,22 @@ Segmentation (one grasp per episode):
 1. the width is median-filtered (a median keeps monotone ramps and plateaus exactly and drops
    isolated spikes), then its open and closed levels are estimated robustly: percentiles give
    provisional levels, the medians of the frames near each level refine them;
-2. the *main closed plateau* is the longest run of frames within `closed_fraction` of the
-   range above the closed level; shorter closures are ignored (absorbed by the phases around);
+2. the *main closed plateau* is the longest closed stretch of a Schmitt trigger: it closes at
+   a frame within `closed_fraction` of the range above the closed level and re-opens only at a
+   frame above `open_fraction`, so width noise while holding (a partly hidden thumb) does not
+   cut the hold short; it ends at its last frame near the closed level. Shorter closures are
+   ignored (absorbed by the phases around);
 3. the closing ramp is the stretch between the last open frame before the plateau and the
    plateau; a line fitted to it is intersected with the open and closed levels, which places
    the grasp start and the "fully closed" frame to sub-frame precision on linear ramps and
    does not depend on where the thresholds cut the ramp. The opening ramp after the plateau
-   gives release start and end the same way;
-4. grasp runs from the closing start until the closed hand starts moving (speed above
-   `moving_speed`, from a local-linear slope of the positions); transport from then until the
-   release starts; retreat after the release ends.
+   gives release start and end the same way; a hand that re-opens less wide than the open
+   level (but past the middle of the range) ends its release at its widest frame after the hold;
+4. grasp runs from the closing start until the hand, at rest for the grasp, starts moving
+   (speed above `moving_speed`, from a local-linear slope of the positions, searched from the
+   stillest frame of the closing ramp rather than from its end: with a partly hidden thumb the
+   width can keep drifting after the hand has left); transport from then until the release
+   starts; retreat after the release ends.
 
 An episode without an observed open -> closed transition (width swing under
 `min_width_range`, never closed, or closed from the first frame) is **all approach**. An
@@ -138,10 +144,11 @@ def segment_phases(
     closed = w <= closed_level
     is_open = w >= open_level
 
-    plateau = _longest_run(closed)
+    plateau = _longest_run(_closed_state(closed, is_open))
     if plateau is None:
         return phase
-    c0, c1 = plateau  # inclusive first/last closed frame
+    c0, c1 = plateau  # inclusive first/last frame of the closed stretch
+    c1 = c0 + int(np.flatnonzero(closed[c0:c1 + 1])[-1])  # its last frame near the closed level
     before = np.flatnonzero(is_open[:c0])
     if before.size == 0:
         logger.debug("segment_phases: no open frame before the closed plateau: no grasp, all approach")
@@ -152,22 +159,29 @@ def segment_phases(
     closed_at = int(np.clip(np.round(t_closed), a + 1, c1))
 
     after = np.flatnonzero(is_open[c1 + 1:]) + c1 + 1
+    reopened_level = hi
+    widest = c1 + 1 + int(np.argmax(w[c1 + 1:])) if c1 + 1 < n else None
     if after.size:
         b = int(after[0])
+    elif widest is not None and w[widest] > 0.5 * (lo + hi) and widest < n - 1:
+        b, reopened_level = widest, float(w[widest])  # re-opened less wide than at the start
     elif w[-1] > closed_level:
         b = n - 1  # opening started, episode ends before fully open
     else:
         b = None
     if b is not None:
-        t_release, t_opened = _ramp_crossings(w, c1, b, lo, hi)
+        t_release, t_opened = _ramp_crossings(w, c1, b, lo, reopened_level)
         release_start = int(np.clip(np.round(t_release), closed_at, b))
         release_end = int(np.clip(np.round(t_opened), release_start + 1, n))
     else:
         release_start = release_end = n
 
     speed = _speed(_fill_nan(positions), fps, config.speed_half_window)
-    moving = np.flatnonzero(speed[closed_at:release_start] > config.moving_speed)
-    transport_start = closed_at + int(moving[0]) if moving.size else release_start
+    # the hand comes to rest to grasp: transport starts when it moves again after its stillest
+    # frame of the closing (a noisy width can place `closed_at` after the hand already left)
+    rest = grasp_start + int(np.argmin(speed[grasp_start:closed_at + 1]))
+    moving = np.flatnonzero(speed[rest:release_start] > config.moving_speed)
+    transport_start = max(rest + int(moving[0]), grasp_start + 1) if moving.size else release_start
 
     phase[grasp_start:transport_start] = Phase.GRASP
     phase[transport_start:release_start] = Phase.TRANSPORT
@@ -209,6 +223,15 @@ def _width_levels(w: np.ndarray, config: PhaseConfig) -> tuple[float, float] | N
     near_closed = w <= lo + config.closed_fraction * (hi - lo)
     near_open = w >= lo + config.open_fraction * (hi - lo)
     return float(np.median(w[near_closed])), float(np.median(w[near_open]))
+
+
+def _closed_state(closed: np.ndarray, is_open: np.ndarray) -> np.ndarray:
+    """(T,) bool Schmitt-trigger state: True from a `closed` frame until the next `is_open` frame."""
+    n = closed.shape[0]
+    frame = np.arange(n)
+    last_closed = np.maximum.accumulate(np.where(closed, frame, -1))
+    last_open = np.maximum.accumulate(np.where(is_open, frame, -1))
+    return (last_closed >= 0) & (last_closed > last_open)
 
 
 def _longest_run(mask: np.ndarray) -> tuple[int, int] | None:

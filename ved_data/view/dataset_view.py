@@ -80,10 +80,10 @@ def log_dataset_episode(rec: rr.RecordingStream, dataset: Path, episode_index: i
     dataset = Path(dataset)
     provenance = read_provenance(dataset)
     repo_id = provenance.get("counts", {}).get("repo_id") or LOCAL_REPO_ID
-    lerobot = LeRobotDataset(repo_id, root=dataset, episodes=[episode_index])
-    total = lerobot.meta.total_episodes
+    total = int(json.loads((dataset / INFO_FILE).read_text())["total_episodes"])
     if not 0 <= episode_index < total:
         raise VedError(f"{dataset}: no episode {episode_index}; the dataset has episodes 0..{total - 1}")
+    lerobot = LeRobotDataset(repo_id, root=dataset, episodes=[episode_index])
     camera = provenance["camera"]
     K = np.array([[camera["fx"], 0.0, camera["cx"]], [0.0, camera["fy"], camera["cy"]], [0.0, 0.0, 1.0]])
     rec.log(E.WORLD, rr.ViewCoordinates.RDF, static=True)
@@ -109,7 +109,7 @@ def log_dataset_episode(rec: rr.RecordingStream, dataset: Path, episode_index: i
         points, labels = unpack_cloud(item["point_cloud"].numpy(), item["point_cloud_label"].numpy())
         scene = points[labels == LABEL_SCENE]
         rec.log(E.SCENE_CLOUD, rr.Points3D(scene[:, :3], colors=E.to_rgb8(scene[:, 3:]), radii=E.CLOUD_POINT_RADIUS_M))
-        rec.log(E.CER_CLOUD, rr.Points3D(points[labels == LABEL_CER, :3], colors=E.CER_COLOR, radii=E.CLOUD_POINT_RADIUS_M))
+        rec.log(E.CER_CLOUD, rr.Points3D(points[labels == LABEL_CER, :3], colors=E.CER_COLOR, radii=E.CER_POINT_RADIUS_M))
         rec.log(E.CER_POSE, rr.Transform3D(translation=poses[i, :3], mat3x3=pose_from_vector(poses[i])[:3, :3]), rr.TransformAxes3D(axis_length=E.GRIPPER_AXIS_LENGTH_M))
         chunk = actions[i : i + E.CHUNK_LENGTH, :3]
         rec.log(E.ACTION_CHUNK, rr.LineStrips3D([chunk], colors=E.ACTION_CHUNK_COLOR, radii=E.LINE_RADIUS_M), rr.Points3D(chunk, radii=E.LANDMARK_RADIUS_M, colors=E.ACTION_CHUNK_COLOR))

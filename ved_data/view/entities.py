@@ -17,7 +17,8 @@ WORLD = "world"
 CAMERA = "world/camera"  # the pinhole; its 2D children are in pixels
 RGB = f"{CAMERA}/rgb"
 DEPTH = f"{CAMERA}/depth"
-MASK = f"{CAMERA}/mask"
+MASK_CLASSES = f"{CAMERA}/mask"  # the annotation context (class 1 = embodiment) for the mask below
+MASK = f"{MASK_CLASSES}/embodiment"
 LANDMARKS_2D = f"{CAMERA}/landmarks"
 SKELETON_2D = f"{CAMERA}/skeleton"
 LANDMARKS_3D = "world/hand/landmarks"
@@ -69,6 +70,8 @@ LANDMARK_RADIUS_PX = 3.0
 LANDMARK_RADIUS_M = 0.004
 LINE_RADIUS_M = 0.002
 CLOUD_POINT_RADIUS_M = 0.002
+EMBODIMENT_POINT_RADIUS_M = 0.0015  # thinner than the CER, which sits inside the hand's points
+CER_POINT_RADIUS_M = 0.003
 CHUNK_LENGTH = 20  # the action chunk a policy predicts (README: 20 steps)
 JPEG_QUALITY = 90  # colour frames are stored JPEG-compressed: ~10× smaller recordings
 

@@ -137,8 +137,8 @@ def log_static(rec: rr.RecordingStream, data: EpisodeArtifacts) -> None:
         rr.Pinhole(image_from_camera=K.matrix, resolution=[K.width, K.height], camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.1),
         static=True,
     )
-    rec.log(  # on the camera (the mask's parent): the viewer looks annotation contexts up among ancestors
-        E.CAMERA,
+    rec.log(  # on the mask's parent: the viewer looks annotation contexts up among the ancestors
+        E.MASK_CLASSES,
         rr.AnnotationContext([(0, "background", (0, 0, 0, 0)), (E.MASK_CLASS_ID, "embodiment", E.MASK_RGBA)]),
         static=True,
     )
@@ -195,7 +195,7 @@ def log_mask(
     """The mask as a segmentation overlay, and the pixels it removes as a 3D cloud (in the crop)."""
     rec.log(E.MASK, rr.SegmentationImage(mask.astype(np.uint8) * np.uint8(E.MASK_CLASS_ID), opacity=E.MASK_OPACITY, draw_order=E.MASK_DRAW_ORDER))
     removed, _ = rgbd_to_points(color, depth_m, data.intrinsics, ~mask, data.workspace_box)
-    rec.log(E.EMBODIMENT_CLOUD, rr.Points3D(removed, colors=E.EMBODIMENT_COLOR, radii=E.CLOUD_POINT_RADIUS_M))
+    rec.log(E.EMBODIMENT_CLOUD, rr.Points3D(removed, colors=E.EMBODIMENT_COLOR, radii=E.EMBODIMENT_POINT_RADIUS_M))
 
 
 def log_pose(rec: rr.RecordingStream, path: str, pose: np.ndarray, axis_length: float) -> None:
@@ -249,7 +249,7 @@ def log_canonical(rec: rr.RecordingStream, data: EpisodeArtifacts, cloud_index: 
     scene = points[labels == LABEL_SCENE]
     cer = points[labels == LABEL_CER, :3]
     rec.log(E.SCENE_CLOUD, rr.Points3D(scene[:, :3], colors=E.to_rgb8(scene[:, 3:]), radii=E.CLOUD_POINT_RADIUS_M))
-    rec.log(E.CER_CLOUD, rr.Points3D(cer, colors=E.CER_COLOR, radii=E.CLOUD_POINT_RADIUS_M))
+    rec.log(E.CER_CLOUD, rr.Points3D(cer, colors=E.CER_COLOR, radii=E.CER_POINT_RADIUS_M))
     if data.views is not None:
         rec.log(E.CANONICAL_VIEW, rr.Image(data.views[cloud_index]).compress(jpeg_quality=E.JPEG_QUALITY))
 
