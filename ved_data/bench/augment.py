@@ -17,8 +17,11 @@ from ved_data.stages.base import RunOptions
 
 
 def _repo_id(dataset_root: Path) -> str:
-    info = json.loads((Path(dataset_root) / "meta" / "info.json").read_text())
-    return info.get("repo_id") or f"local/{Path(dataset_root).name}"
+    """The repo id ved-data exported the dataset under (any id works for a local root)."""
+    provenance = Path(dataset_root) / "meta" / "ved_data.json"
+    if provenance.is_file():
+        return json.loads(provenance.read_text()).get("counts", {}).get("repo_id") or f"local/{Path(dataset_root).name}"
+    return f"local/{Path(dataset_root).name}"
 
 
 def bench_augment_cli(dataset: Path | None, samples: int, example_raw: Path) -> dict[str, Any]:

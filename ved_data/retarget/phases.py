@@ -11,8 +11,8 @@ Segmentation (one grasp per episode):
    provisional levels, the medians of the frames near each level refine them;
 2. the *main closed plateau* is the longest closed stretch of a Schmitt trigger: it closes at
    a frame within `closed_fraction` of the range above the closed level and re-opens only at a
-   frame above `open_fraction`, so width noise while holding (a partly hidden thumb) does not
-   cut the hold short; it ends at its last frame near the closed level. Shorter closures are
+   frame past the middle of the range, so width noise while holding (a partly hidden thumb)
+   does not cut the hold short; it ends at its last frame near the closed level. Shorter closures are
    ignored (absorbed by the phases around);
 3. the closing ramp is the stretch between the last open frame before the plateau and the
    plateau; a line fitted to it is intersected with the open and closed levels, which places
@@ -144,7 +144,7 @@ def segment_phases(
     closed = w <= closed_level
     is_open = w >= open_level
 
-    plateau = _longest_run(_closed_state(closed, is_open))
+    plateau = _longest_run(_closed_state(closed, w >= 0.5 * (lo + hi)))
     if plateau is None:
         return phase
     c0, c1 = plateau  # inclusive first/last frame of the closed stretch
@@ -225,12 +225,12 @@ def _width_levels(w: np.ndarray, config: PhaseConfig) -> tuple[float, float] | N
     return float(np.median(w[near_closed])), float(np.median(w[near_open]))
 
 
-def _closed_state(closed: np.ndarray, is_open: np.ndarray) -> np.ndarray:
-    """(T,) bool Schmitt-trigger state: True from a `closed` frame until the next `is_open` frame."""
+def _closed_state(closed: np.ndarray, reopened: np.ndarray) -> np.ndarray:
+    """(T,) bool Schmitt-trigger state: True from a `closed` frame until the next `reopened` frame."""
     n = closed.shape[0]
     frame = np.arange(n)
     last_closed = np.maximum.accumulate(np.where(closed, frame, -1))
-    last_open = np.maximum.accumulate(np.where(is_open, frame, -1))
+    last_open = np.maximum.accumulate(np.where(reopened, frame, -1))
     return (last_closed >= 0) & (last_closed > last_open)
 
 
