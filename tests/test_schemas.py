@@ -43,3 +43,18 @@ def test_recipe_digest_changes_with_a_setting() -> None:
     base = load_recipe("pour_balls")
     changed = recipe_from_dict({**json.loads(base.model_dump_json()), "cloud": {"voxel_size": 0.01}})
     assert base.digest() != changed.digest()
+
+
+def test_a_bad_stage_setting_fails_before_any_work_naming_the_stage() -> None:
+    from ved_data.stages import check_recipe
+
+    base = json.loads(load_recipe("pour_balls").model_dump_json())
+    check_recipe(recipe_from_dict(base))
+    cases = [  # (recipe section, bad value, stage that reads the section)
+        ("filter", {"max_gap_frames": -1}, "actions"),
+        ("masks", {"dilation_px": 10, "no_such": 1}, "masks"),
+        ("hands", {"hand_selection": "both"}, "hands"),
+    ]
+    for section, bad, stage in cases:
+        with pytest.raises(RecipeError, match=f"stage '{stage}'"):
+            check_recipe(recipe_from_dict({**base, section: bad}))

@@ -17,7 +17,7 @@ from ved_data.capture import discover_episodes
 from ved_data.errors import VedError
 from ved_data.pipeline import CANONICAL_STAGES, INGEST_STAGES, EpisodeReport, RunReport, run_episodes, run_stage
 from ved_data.recipe import Recipe, load_recipe, recipe_from_dict
-from ved_data.stages import STAGES, stage_by_name
+from ved_data.stages import STAGES, check_recipe, stage_by_name
 from ved_data.stages.base import RunOptions
 from ved_data.workspace import Workspace, read_json, read_manifest, write_json_atomic
 
@@ -85,6 +85,7 @@ def ingest(
     """Run ingest → hands → masks → frames → actions for every episode under `raw_root`."""
     ws = Workspace(Path(workspace))
     recipe = apply_overrides(load_recipe(task), overrides)
+    check_recipe(recipe)
     folders = discover_episodes(Path(raw_root))
     ws.root.mkdir(parents=True, exist_ok=True)
     write_json_atomic(ws.state_file, WorkspaceState(Path(raw_root).resolve(), recipe).to_dict())
@@ -115,6 +116,7 @@ def canonicalize(
     ws = Workspace(Path(workspace))
     state = load_state(ws)
     recipe = apply_overrides(state.recipe, overrides)
+    check_recipe(recipe)
     folders = discover_episodes(state.raw_root)
     report = run_episodes(ws, folders, CANONICAL_STAGES, recipe, options, jobs=jobs, on_episode_done=on_episode_done)
     done = [e for e in report.episodes if e.failed is None and e.artifact("canonical") is not None]

@@ -33,6 +33,19 @@ def stage_by_name(name: str) -> Stage:
     raise KeyError(f"unknown stage {name!r}; stages are {', '.join(STAGE_NAMES)}")
 
 
+def check_recipe(recipe) -> None:
+    """Build every stage's configuration from the recipe now, so a bad setting fails before any work
+    starts, with the section named (the recipe schema leaves stage sections to the stages' own models)."""
+    from ved_data.errors import RecipeError
+
+    options = RunOptions()
+    for stage in STAGES:
+        try:
+            stage.params(recipe, options)
+        except Exception as error:  # pydantic ValidationError, TypeError (unknown field), VedError
+            raise RecipeError(f"recipe {recipe.task.name!r}: settings of stage {stage.name!r} are invalid: {error}") from error
+
+
 def downstream_of(name: str) -> list[str]:
     """`name` and every stage that (transitively) reads its artifact, in execution order."""
     affected = {name}
@@ -44,4 +57,4 @@ def downstream_of(name: str) -> list[str]:
     return [s.name for s in STAGES if s.name in affected]
 
 
-__all__ = ["STAGES", "STAGE_NAMES", "RunOptions", "Stage", "StageContext", "stage_by_name", "downstream_of"]
+__all__ = ["STAGES", "STAGE_NAMES", "RunOptions", "Stage", "StageContext", "check_recipe", "downstream_of", "stage_by_name"]
