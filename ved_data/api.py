@@ -81,6 +81,7 @@ def ingest(
     overrides: list[str] | None = None,
     jobs: int = 1,
     on_episode_done: Callable[[EpisodeReport], None] | None = None,
+    on_stage: Callable[[str, str], None] | None = None,
 ) -> RunReport:
     """Run ingest → hands → masks → frames → actions for every episode under `raw_root`."""
     ws = Workspace(Path(workspace))
@@ -90,7 +91,7 @@ def ingest(
     ws.root.mkdir(parents=True, exist_ok=True)
     write_json_atomic(ws.state_file, WorkspaceState(Path(raw_root).resolve(), recipe).to_dict())
     logger.info("ingest: %d episode(s) from %s, task %s", len(folders), raw_root, recipe.task.name)
-    return run_episodes(ws, folders, INGEST_STAGES, recipe, RunOptions(), jobs=jobs, on_episode_done=on_episode_done)
+    return run_episodes(ws, folders, INGEST_STAGES, recipe, RunOptions(), jobs, on_episode_done, on_stage)
 
 
 def default_dataset_name(recipe: Recipe, options: RunOptions) -> str:
@@ -111,6 +112,7 @@ def canonicalize(
     overrides: list[str] | None = None,
     jobs: int = 1,
     on_episode_done: Callable[[EpisodeReport], None] | None = None,
+    on_stage: Callable[[str, str], None] | None = None,
 ) -> CanonicalizeResult:
     """Run canonical (and anything stale before it) per episode, then export one LeRobot dataset."""
     ws = Workspace(Path(workspace))
@@ -118,13 +120,15 @@ def canonicalize(
     recipe = apply_overrides(state.recipe, overrides)
     check_recipe(recipe)
     folders = discover_episodes(state.raw_root)
-    report = run_episodes(ws, folders, CANONICAL_STAGES, recipe, options, jobs=jobs, on_episode_done=on_episode_done)
+    report = run_episodes(ws, folders, CANONICAL_STAGES, recipe, options, jobs, on_episode_done, on_stage)
     done = [e for e in report.episodes if e.failed is None and e.artifact("canonical") is not None]
     if not done:
         raise VedError("no episode made it through canonicalization; see `ved-data status` for the reasons")
     export = stage_by_name("export")
     dataset_name = options.dataset_name or default_dataset_name(recipe, options)
     upstream = {f"{e.episode}/{stage}": e.artifact(stage) for e in done for stage in ("ingest", "actions", "canonical")}
+    if on_stage is not None:
+        on_stage(dataset_name, "export")
     outcome = run_stage(export, ws, ws.dataset_stage_root(dataset_name, "export"), recipe, options, upstream, None, None)
     report.episodes.append(EpisodeReport(f"dataset:{dataset_name}", [outcome]))
     if outcome.status == "failed":

@@ -159,8 +159,12 @@ def run_episode(
     stage_names: Sequence[str],
     recipe: Recipe,
     options: RunOptions,
+    on_stage: Callable[[str, str], None] | None = None,
 ) -> EpisodeReport:
-    """Run `stage_names` (and whatever they need that is stale) for one episode. Process-pool safe."""
+    """Run `stage_names` (and whatever they need that is stale) for one episode. Process-pool safe.
+
+    `on_stage(episode, stage)` is called before each stage is checked (progress display; serial runs).
+    """
     ws = Workspace(ws_root)
     name = Path(episode_folder).name
     report = EpisodeReport(name)
@@ -175,6 +179,8 @@ def run_episode(
     needed = _with_dependencies(stage_names)
     for stage in (s for s in STAGES if s.per_episode and s.name in needed):
         upstream = {dep: keys[dep] for dep in stage.depends_on}
+        if on_stage is not None:
+            on_stage(name, stage.name)
         outcome = run_stage(stage, ws, ws.stage_root(name, stage.name), recipe, options, upstream, episode, name)
         report.outcomes.append(outcome)
         if outcome.status == "failed":
@@ -209,6 +215,7 @@ def run_episodes(
     options: RunOptions,
     jobs: int = 1,
     on_episode_done: Callable[[EpisodeReport], None] | None = None,
+    on_stage: Callable[[str, str], None] | None = None,
 ) -> RunReport:
     """Run the per-episode stages over many episodes, in `jobs` processes (1 = in this process).
 
@@ -221,7 +228,7 @@ def run_episodes(
     results: dict[str, EpisodeReport] = {}
     if jobs <= 1 or len(episode_folders) <= 1:
         for folder in episode_folders:
-            result = run_episode(ws.root, folder, stage_names, recipe, options)
+            result = run_episode(ws.root, folder, stage_names, recipe, options, on_stage)
             results[result.episode] = result
             if on_episode_done:
                 on_episode_done(result)

@@ -27,7 +27,7 @@ out = Console(soft_wrap=True)
 logger = logging.getLogger("ved_data.cli")
 
 WorkspaceOpt = typer.Option(DEFAULT_WORKSPACE, "--workspace", "-w", help="Folder for stage artifacts (cache).")
-JobsOpt = typer.Option(1, "--jobs", "-j", help="Episodes processed in parallel processes (0 = number of cores).")
+JobsOpt = typer.Option(0, "--jobs", "-j", help="Episodes processed in parallel processes (default 0 = the number of cores).")
 SetOpt = typer.Option(None, "--set", help="Override a recipe value: section.key=value (repeatable).")
 
 
@@ -56,9 +56,12 @@ def _episode_progress(total: int, label: str) -> Iterator:
         task = progress.add_task("", total=total)
 
         def advance(report) -> None:
-            progress.update(task, advance=1, description=report.episode)
+            progress.update(task, advance=1, description=f"{report.episode} done")
 
-        yield advance
+        def stage_started(episode: str, stage: str) -> None:
+            progress.update(task, description=f"{episode}: {stage}")
+
+        yield advance, stage_started
 
 
 def _print_run_summary(report) -> None:
@@ -88,8 +91,8 @@ def ingest(
     from ved_data.capture import discover_episodes
 
     total = len(discover_episodes(raw))
-    with _episode_progress(total, "ingest") as advance:
-        report = api.ingest(raw, task, workspace, overrides, jobs=_jobs(jobs), on_episode_done=advance)
+    with _episode_progress(total, "ingest") as (advance, stage_started):
+        report = api.ingest(raw, task, workspace, overrides, _jobs(jobs), advance, stage_started)
     _print_run_summary(report)
     ok = sum(1 for e in report.episodes if e.failed is None)
     out.print(f"ingested {ok}/{len(report.episodes)} episode(s) into {workspace}")
@@ -121,8 +124,8 @@ def canonicalize(
         keep_original_views=keep_original_views, output=output, repo_id=repo_id,
     )
     total = len(api.discover_episodes(api.load_state(Workspace(workspace)).raw_root))
-    with _episode_progress(total, "canonicalize") as advance:
-        result = api.canonicalize(workspace, options, overrides, jobs=_jobs(jobs), on_episode_done=advance)
+    with _episode_progress(total, "canonicalize") as (advance, stage_started):
+        result = api.canonicalize(workspace, options, overrides, _jobs(jobs), advance, stage_started)
     _print_run_summary(result.report)
     s = result.summary
     out.print(f"dataset: {result.dataset_path}")

@@ -107,10 +107,9 @@ class LiftConfig:
     occluded_tip_gap_m: float = 0.014
     """An occluded tip lies at least this far behind its occluder (about a fingertip's thickness)."""
     tip_offset_frames: int = 6
-    """Episode self-calibration: a hidden fingertip takes the median offset (in the hand frame)
-    between its measured and modelled position over this many nearest frames where it was
-    seen, because MediaPipe's error on a finger (the thumb above all) is largely a steady
-    shape error; 0 disables it."""
+    """Episode self-calibration: a hidden fingertip takes the median depth gap between its sample
+    and the model over this many nearest frames where it was seen, because MediaPipe's error on
+    a finger (the thumb above all) is largely a steady shape error; 0 disables it."""
     joint_radius_m: tuple[float, ...] = field(default_factory=lambda: HAND_JOINT_RADIUS_M)
     seed: int = 0
     """RANSAC seed, so that re-runs give identical results."""
@@ -538,46 +537,41 @@ def _predicted_tip_surface(result: LiftResult, config: LiftConfig) -> np.ndarray
 
 def self_calibrate_hidden_tips(results: list[LiftResult], landmarks_px: np.ndarray, K: Iterable[float],
                                config: LiftConfig) -> int:
-    """In place: re-place every fingertip that was not measured, using where it was seen in the episode.
+    """In place: re-place every fingertip that was not measured, using its depth where it was seen.
 
     Why: MediaPipe's 3-D error on a finger is mostly a steady shape error (its thumb came out
-    4-6 cm too near the camera on every visible frame of the synthetic benchmark), so the model
-    alone puts a hidden tip centimetres off. Over the frames where a tip *was* measured, its
-    offset from the model in the hand frame, ``R^T (measured - model) / s``, is known; a hidden
-    tip takes the median offset of the ``tip_offset_frames`` nearest such frames, and is then put
-    on the ray through its 2-D landmark at that depth (behind an occluder, see
-    :func:`_on_ray_behind`). Only valid frames calibrate. ``landmarks_px`` is ``(T, 21, 2)``. Returns how many tips moved.
+    1-6 cm too near the camera on the visible frames of the synthetic benchmark), so the model
+    alone puts a hidden tip centimetres off in depth. Over the valid frames where a tip *was*
+    measured, the depth gap between sample and model (along the camera axis) is known; a hidden
+    tip takes the model's depth plus the median gap of the ``tip_offset_frames`` nearest such
+    frames, and is put on the ray through its 2-D landmark at that depth (behind an occluder,
+    see :func:`_on_ray_behind`). A depth gap, not a 3-D offset in the fitted hand frame: that
+    frame wobbles with the fit (scale 0.9-1.1 from frame to frame), the gap did not.
+    ``landmarks_px`` is ``(T, 21, 2)``. Returns how many tips moved.
     """
     if config.tip_offset_frames <= 0:
         return 0
-    fitted = np.array([np.all(np.isfinite(r.T_cam_hand)) and r.valid for r in results], dtype=bool)
-    if not fitted.any():
+    frames = np.flatnonzero([r.valid and np.all(np.isfinite(r.T_cam_hand)) for r in results])
+    if frames.size == 0:
         return 0
-    frames = np.flatnonzero(fitted)
     tips = np.asarray(FINGERTIP_IDS)
-    rotation = np.stack([results[t].T_cam_hand[:3, :3] for t in frames])            # (N, 3, 3)
-    scale = np.array([results[t].scale for t in frames])                             # (N,)
     model = np.stack([_predicted_tip_surface(results[t], config) for t in frames])   # (N, F, 3)
     measured = np.stack([results[t].measured_cam[tips] for t in frames])             # (N, F, 3)
     seen = np.stack([results[t].tip_measured[tips] for t in frames])                 # (N, F)
-    occluded = np.stack([results[t].tip_occluded[tips] for t in frames])             # (N, F)
-    offset = np.einsum("nji,nfj->nfi", rotation, measured - model) / scale[:, None, None]
+    on_occluder = np.stack([results[t].tip_occluded[tips] for t in frames])          # (N, F)
+    depth_gap = measured[..., 2] - model[..., 2]                                     # (N, F)
     moved = 0
-    def calibrated(rows: np.ndarray, seen_rows: np.ndarray, f: int) -> np.ndarray:
-        """(R, 3) model tip points of `rows` moved by the median offset of their nearest `seen_rows`."""
-        distance = np.abs(frames[rows][:, None] - frames[seen_rows][None, :])
-        nearest = np.argsort(distance, axis=1, kind="stable")[:, :config.tip_offset_frames]
-        median_offset = np.median(offset[seen_rows][nearest, f], axis=1)           # (R, 3)
-        return model[rows, f] + scale[rows, None] * np.einsum("rij,rj->ri", rotation[rows], median_offset)
-
     for f, tip in enumerate(tips):                                                   # five fingertips
-        seen_frames = np.flatnonzero(seen[:, f])
-        hidden = np.setdiff1d(np.arange(frames.size), seen_frames)
-        if seen_frames.size == 0 or hidden.size == 0:
+        seen_rows = np.flatnonzero(seen[:, f])
+        hidden = np.flatnonzero(~seen[:, f])
+        if seen_rows.size == 0 or hidden.size == 0:
             continue
-        corrected = calibrated(hidden, seen_frames, f)
+        distance = np.abs(frames[hidden][:, None] - frames[seen_rows][None, :])     # (H, S)
+        nearest = np.argsort(distance, axis=1, kind="stable")[:, :config.tip_offset_frames]
+        corrected = model[hidden, f].copy()
+        corrected[:, 2] += np.median(depth_gap[seen_rows][nearest, f], axis=1)
         with np.errstate(invalid="ignore"):
-            in_front = occluded[hidden, f] | (measured[hidden, f, 2] - corrected[:, 2] < -config.occlusion_margin_m)
+            in_front = on_occluder[hidden, f] | (measured[hidden, f, 2] - corrected[:, 2] < -config.occlusion_margin_m)
         placed = _on_ray_behind(landmarks_px[frames[hidden], tip].astype(np.float64), corrected,
                                 measured[hidden, f], in_front, K, config)
         for row, t in enumerate(frames[hidden]):
