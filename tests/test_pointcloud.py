@@ -319,3 +319,16 @@ def test_benchmark_helper_reports_both_paths(tum_frame) -> None:
     assert figures["ours_ms"] > 0 and figures["open3d_ms"] > 0
     assert figures["ratio_vs_open3d"] == pytest.approx(figures["open3d_ms"] / figures["ours_ms"])
     assert figures["voxels_ours"] > 0 and figures["points_in_workspace"] >= figures["voxels_ours"]
+
+
+@pytest.mark.parametrize("frame", [0, 17])
+def test_example_frame_matches_open3d_exactly(frame: int) -> None:
+    """The bundled example (real pipeline input), in the paper's workspace at 5 mm."""
+    from ved_data.capture import open_episode
+
+    episode = open_episode(Path(__file__).resolve().parents[1] / "examples" / "raw" / "episode_001")
+    color, depth = episode.read_color(frame), episode.read_depth_m(frame)
+    ours = canonical_scene_cloud(color, depth, episode.intrinsics, None, PAPER_WORKSPACE, PAPER_VOXEL_SIZE_M)
+    theirs = open3d_scene_cloud(color, depth, episode.intrinsics, PAPER_WORKSPACE, PAPER_VOXEL_SIZE_M)
+    assert len(ours[0]) > 10_000
+    assert_same_voxels(ours, theirs)
