@@ -25,7 +25,7 @@ from ved_data.geometry.voxel import (
     PAPER_WORKSPACE,
     PointCloudError,
     WorkspaceBox,
-    voxel_average_columns,
+    voxel_average_frame,
 )
 
 logger = logging.getLogger(__name__)
@@ -73,6 +73,19 @@ def _points_in_workspace(
     one gather: measured faster than filtering on z first. Without distortion x and y use
     Open3D's arithmetic, (u - cx) * z / fx, so points agree bit for bit with `create_from_rgbd_image`.
     """
+    x, y, z, keep = _deproject_frame(depth_m, intrinsics, mask_remove, workspace)
+    index = np.flatnonzero(keep)
+    rgb = np.take(color.reshape(-1, 3), index, axis=0)
+    return np.take(x, index), np.take(y, index), np.take(z, index), rgb
+
+
+def _deproject_frame(
+    depth_m: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    mask_remove: np.ndarray | None,
+    workspace: WorkspaceBox,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """x, y, z (H*W,) float64 of every pixel, and keep (H*W,) bool: valid, unmasked, in the box."""
     lo, hi = workspace.min_array, workspace.max_array
     z = depth_m.reshape(-1).astype(np.float64)
     if intrinsics.has_distortion:
@@ -87,9 +100,7 @@ def _points_in_workspace(
     keep = (z > 0) & (z >= lo[2]) & (z <= hi[2]) & (x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1])
     if mask_remove is not None:
         keep &= ~mask_remove.reshape(-1)
-    index = np.flatnonzero(keep)
-    rgb = np.take(color.reshape(-1, 3), index, axis=0)
-    return np.take(x, index), np.take(y, index), np.take(z, index), rgb
+    return x, y, z, keep
 
 
 def rgbd_to_points(
@@ -136,9 +147,8 @@ def canonical_scene_cloud(
         rgb: (M, 3) float32 mean colour per voxel in [0, 1].
     """
     _check_frame(color, depth_m, intrinsics, mask_remove)
-    x, y, z, rgb_u8 = _points_in_workspace(color, depth_m, intrinsics, mask_remove, workspace)
-    channels = tuple(rgb_u8.T.astype(np.float64))  # (3, N) contiguous rows: faster bincount weights
-    xyz_voxel, rgb_voxel = voxel_average_columns(x, y, z, channels, voxel_size, workspace.min_array)
+    x, y, z, keep = _deproject_frame(depth_m, intrinsics, mask_remove, workspace)
+    xyz_voxel, rgb_voxel = voxel_average_frame(x, y, z, keep, color.reshape(-1, 3), voxel_size, workspace)
     return xyz_voxel.astype(np.float32), (rgb_voxel / COLOR_SCALE).astype(np.float32)
 
 

@@ -182,6 +182,70 @@ def voxel_average_columns(
     return xyz, averaged
 
 
+# Three 8-bit colour channels packed into one float64 weight, so one bincount sums all three:
+# 17 bits per channel keep every per-voxel channel sum exact for up to 514 points per voxel, and
+# the 51-bit total fits float64's 53-bit mantissa exactly. Busier voxels fall back to 3 bincounts.
+_RGB_PACK_BITS = 17
+_RGB_PACK_MAX_POINTS = (2**_RGB_PACK_BITS - 1) // 255
+
+
+def voxel_average_frame(
+    x: np.ndarray,
+    y: np.ndarray,
+    z: np.ndarray,
+    keep: np.ndarray,
+    rgb_u8: np.ndarray,
+    voxel_size: float,
+    workspace: WorkspaceBox,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Voxel means of a whole RGB-D frame's points without first gathering the kept ones.
+
+    The fast path of `canonical_scene_cloud`: keys are computed for every pixel on the fixed grid of
+    the workspace box (so no per-frame min/max), dropped pixels get one sentinel key, and all
+    sums run over the full arrays; the three 8-bit colour channels are summed in one pass
+    (`_RGB_PACK_BITS`). Same voxels and means as `voxel_average_columns` on the kept points.
+
+    Args:
+        x, y, z: (P,) coordinates of every pixel, metres (float64).
+        keep: (P,) bool, the pixels that count (valid depth, not masked, inside `workspace`).
+        rgb_u8: (P, 3) uint8 colours.
+        voxel_size: voxel edge, metres; the grid is anchored at `workspace.min`.
+
+    Returns:
+        xyz: (M, 3) float64 mean position per voxel, sorted by voxel key; rgb: (M, 3) float64 in [0, 255].
+    """
+    origin = _check_voxel_args(voxel_size, workspace.min_array)
+    if not keep.any():
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    cells = [int(np.floor((hi - lo) / voxel_size + FACE_SNAP_VOXELS)) + 1 for lo, hi in zip(origin, workspace.max_array)]
+    index = [_axis_index(c, voxel_size, float(o)) for c, o in zip((x, y, z), origin)]
+    linear = (index[0] * cells[1] + index[1]) * cells[2] + index[2]
+    linear[~keep] = -1.0  # one sentinel key for every dropped pixel (NaN depth included)
+    linear = linear.astype(np.int32 if cells[0] * cells[1] * cells[2] <= _INT32_KEY_LIMIT else np.int64)
+    codes, uniques = pd.factorize(linear, sort=False)
+    rank = np.empty(len(uniques), dtype=np.intp)
+    rank[np.argsort(uniques)] = np.arange(len(uniques))
+    group = rank[codes]
+    n_bins = len(uniques)
+    first = 1 if (~keep).any() else 0  # the sentinel, when present, sorts first
+    counts = np.bincount(group, minlength=n_bins).astype(np.float64)[first:]
+
+    def mean(column: np.ndarray) -> np.ndarray:
+        return np.bincount(group, weights=column, minlength=n_bins)[first:] / counts
+
+    xyz = np.stack([mean(x), mean(y), mean(z)], axis=1)
+    if counts.max() <= _RGB_PACK_MAX_POINTS:
+        wide = rgb_u8.astype(np.int64)
+        packed = (wide[:, 0] << (2 * _RGB_PACK_BITS)) | (wide[:, 1] << _RGB_PACK_BITS) | wide[:, 2]
+        sums = np.bincount(group, weights=packed.astype(np.float64), minlength=n_bins)[first:].astype(np.int64)
+        low = (1 << _RGB_PACK_BITS) - 1
+        channel_sums = np.stack([sums >> (2 * _RGB_PACK_BITS), (sums >> _RGB_PACK_BITS) & low, sums & low], axis=1)
+        rgb = channel_sums / counts[:, None]
+    else:
+        rgb = np.stack([mean(c) for c in rgb_u8.T.astype(np.float64)], axis=1)
+    return xyz, rgb
+
+
 def voxel_downsample(
     xyz: np.ndarray,
     rgb: np.ndarray,

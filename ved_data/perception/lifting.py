@@ -16,11 +16,18 @@ metric 3D shape (hand-centred, no absolute position). We combine both:
    those points, plus a clipped scale by default (MediaPipe's world landmarks follow an average
    hand size, 20-27% small on an adult hand), RANSAC over 3-point subsets (MSAC scoring), then
    re-fitted on the inliers. The fitted model completes every landmark, occluded ones included.
-4. **Outputs** (:class:`LiftResult`): ``joints_cam`` = the fitted model; ``surface_cam`` = the skin
-   point on each landmark's camera ray (the measured one when it agrees with the fit, else the
-   fit's prediction); ``landmarks_cam`` = joints for landmarks 0-3, 5-7, ... and *surface* points
-   for the five fingertips, because the grasp point is defined as the midpoint of the thumb-tip
-   and index-tip surface points (see ``shared/notes/synthetic-hand-bench.md``).
+4. **Outputs** (:class:`LiftResult`): ``joints_cam`` = the fitted model; ``landmarks_cam`` =
+   the fitted joints moved onto the rays through their 2-D landmarks (the fit gives depth, the
+   2-D detector the direction) for landmarks 0-3, 5-7, ..., and *surface* points for the five
+   fingertips, because the grasp point is defined as the midpoint of the thumb-tip and
+   index-tip surface points (see ``shared/notes/synthetic-hand-bench.md``).
+5. **Fingertips** (:func:`_fingertip_points`): a tip's depth sample is used unless it lies on an
+   *occluder* (nearer than the model by ``occlusion_margin_m``, or - for the thumb tucked behind
+   the hand - on another finger) or on the background. Otherwise the tip goes on the ray through
+   its 2-D landmark, at the model's depth but behind the occluder. MediaPipe's 3-D thumb was
+   found 1-6 cm too near the camera, so :func:`lift_episode` then re-places such hidden tips at
+   the model's depth corrected by the sample-model depth gap of the nearest frames where the
+   tip was seen (:func:`self_calibrate_hidden_tips`).
 
 Depth is assumed registered to the colour image (same pixel grid and intrinsics), in metres,
 0 = no measurement. Intrinsics ``K`` are ``(fx, fy, cx, cy)``.
@@ -91,10 +98,12 @@ class LiftConfig:
     finger matches the (scaled) MediaPipe bone length within this tolerance: MediaPipe's 3D thumb
     is often centimetres off in depth while the depth sample is right; an occluder in front of the
     tip or background behind it breaks the bone length and is rejected."""
-    occlusion_margin_m: float = 0.02
+    occlusion_margin_m: float = 0.025
     """A fingertip sample nearer the camera than the fitted hand's surface by more than this is
     taken to be an occluder in front of the tip (the grasped object, or the hand itself when the
-    thumb is tucked behind the palm) and is never used as the tip, whatever its bone length."""
+    thumb is tucked behind the palm) and is never used as the tip, whatever its bone length.
+    Above the fit's own fingertip depth error (seen index-tip samples lay up to ~3 cm in front of
+    the model on the synthetic benchmark; occluders 2-8 cm); 20 mm and 35 mm both scored worse."""
     max_behind_model_m: float = 0.1
     """A fingertip sample farther than the fitted surface by up to this is kept: MediaPipe's 3D
     thumb was measured 4-9 cm too near the camera while the sample was right. Beyond it, the
@@ -126,7 +135,8 @@ class LiftResult:
     """One frame's camera-frame 3D hand (all arrays NaN when the frame has no fit).
 
     Attributes:
-        landmarks_cam: ``(21, 3)`` joints, with surface points at the fingertips (use this).
+        landmarks_cam: ``(21, 3)`` joints (the fit's depth on each 2-D landmark's ray), with surface
+            points at the fingertips (use this).
         joints_cam: ``(21, 3)`` fitted MediaPipe world landmarks (joint centres).
         surface_cam: ``(21, 3)`` skin point on each landmark's camera ray.
         measured_cam: ``(21, 3)`` back-projected depth samples; NaN where the window had none.
@@ -417,6 +427,21 @@ def thumb_sample_on_other_finger(measured: np.ndarray, config: LiftConfig) -> bo
     return bool(np.isfinite(distance).any() and np.nanmin(distance) < config.thumb_on_finger_m)
 
 
+def _joints_on_rays(pixels: np.ndarray, joints: np.ndarray, K: Iterable[float]) -> np.ndarray:
+    """``(21, 3)``: each fitted joint moved onto the camera ray through its ``(21, 2)`` 2-D landmark,
+    keeping its depth (the fit's where a pixel is missing).
+
+    Why: the fitted MediaPipe shape misplaces joints by 1-3 cm sideways (its proportions are
+    not this hand's), while the 2-D landmarks are within a few pixels; depth is what the fit
+    adds. On the synthetic benchmark this cut the median keypoint error from 16 to 13 mm and
+    the gripper rotation error (the palm centre sets the approach axis) by a few tenths of a degree.
+    """
+    good = np.all(np.isfinite(pixels), axis=1) & np.isfinite(joints[:, 2])
+    placed = joints.copy()
+    placed[good] = backproject(pixels[good], joints[good, 2], K)
+    return placed
+
+
 def _fingertip_points(pixels: np.ndarray, measured: np.ndarray, predicted: np.ndarray,
                       agrees: np.ndarray, on_occluder: np.ndarray, K: Iterable[float], config: LiftConfig
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -505,7 +530,7 @@ def lift_landmarks(landmarks_px: np.ndarray, world_landmarks: np.ndarray, depth_
     agrees = sampled & (np.linalg.norm(measured - predicted_surface, axis=1) < config.surface_consistency_m)
     agrees |= _fingertips_kinematically_consistent(measured, world, sampled, scale, config)
     surface = np.where(agrees[:, None], measured, predicted_surface)
-    landmarks_cam = joints.copy()
+    landmarks_cam = _joints_on_rays(landmarks_px, joints, K)
     tips = list(FINGERTIP_IDS)
     on_occluder = np.asarray(tips) == THUMB_TIP
     on_occluder &= thumb_sample_on_other_finger(measured, config)

@@ -73,10 +73,13 @@ DEFAULT_MIN_OUTLIER_DISTANCE = 0.015  # m
 DEFAULT_MIN_OUTLIER_ANGLE = 0.5  # rad
 DEFAULT_MAX_GAP_FRAMES = 5
 DEFAULT_MIN_SPAN_FRAMES = 5
-# Smoother half windows in frames. With an order-2 fit, 3 frames (a 7-frame window) cuts
-# landmark jitter >= 3x while following a reach's speed changes at 10 fps, and keeps a bad
-# stretch from leaking more than 3 frames into its neighbours.
+# Smoother half windows. Position: 0.2 s (2 frames at 10 fps, where a hand reach changes speed
+# within a few frames; 6 at 30 fps). Rotation: 3 frames at any rate - orientation from the
+# thumb-index axis is the noisiest part, and a bad stretch (tips nearly touching) must not leak
+# more than 3 frames into its neighbours.
 DEFAULT_POSE_HALF_WINDOW = 3
+DEFAULT_POSE_HALF_WINDOW_S = 0.2
+DEFAULT_ROTATION_HALF_WINDOW = 3
 DEFAULT_WIDTH_HALF_WINDOW = 2
 DEFAULT_SMOOTHING_ORDER = 2
 # Rounding of violation scores before tie-breaking (see `_reject_outliers`).
@@ -122,15 +125,16 @@ class FilterConfig(BaseModel):
     flip_min_run_frames: int = Field(default=5, ge=1)
     """Runs of linked frames at least this long are trusted as orientation references."""
     pose_half_window: int = Field(default=DEFAULT_POSE_HALF_WINDOW, ge=0)
-    """Half window (frames) of the position and rotation smoother; 0 disables smoothing."""
-    pose_half_window_s: float | None = Field(default=None, ge=0)
-    """Half window in seconds instead (rounded to frames at the episode fps), so that one recipe
-    smooths over the same time at any frame rate; overrides `pose_half_window` when set."""
+    """Half window (frames) of the position and rotation smoother when `pose_half_window_s` is
+    None (and of the rotation one when `rotation_half_window` is None); 0 disables smoothing."""
+    pose_half_window_s: float | None = Field(default=DEFAULT_POSE_HALF_WINDOW_S, ge=0)
+    """Half window in seconds (rounded to frames at the episode fps), so that one recipe follows
+    the same motion at any frame rate; overrides `pose_half_window` when set."""
     pose_order: Literal[1, 2] = DEFAULT_SMOOTHING_ORDER
     """Polynomial order of the pose smoother (1 = local line, 2 = local parabola)."""
-    rotation_half_window: int | None = Field(default=None, ge=0)
-    """Half window (frames) of the rotation smoother when it should differ from the position's
-    (orientation from landmarks is far noisier than position); None = `pose_half_window`."""
+    rotation_half_window: int | None = Field(default=DEFAULT_ROTATION_HALF_WINDOW, ge=0)
+    """Half window (frames) of the rotation smoother (orientation from landmarks is far noisier
+    than position); None = the position's."""
     rotation_order: Literal[1, 2] | None = None
     """Polynomial order of the rotation smoother; None = `pose_order`."""
     width_half_window: int = Field(default=DEFAULT_WIDTH_HALF_WINDOW, ge=0)
@@ -455,10 +459,7 @@ def _weights_at_zero(offsets: np.ndarray, order: int) -> np.ndarray:
     """
     order = min(order, offsets.shape[1] - 1)
     design = offsets[..., None] ** np.arange(order + 1)              # (n, W, order + 1)
-    reach = np.abs(offsets).max(axis=1, keepdims=True) + 1.0
-    sqrt_w = np.sqrt((1.0 - (np.abs(offsets) / reach) ** 3) ** 3)   # tricube, > 0 inside the window
-    weighted = np.linalg.pinv(design * sqrt_w[..., None])            # (n, order + 1, W)
-    return weighted[:, 0, :] * sqrt_w                                # row of the constant term
+    return np.linalg.pinv(design)[:, 0, :]                           # row of the constant term
 
 
 def _fit_at_zero(offsets: np.ndarray, values: np.ndarray, order: int) -> np.ndarray:
