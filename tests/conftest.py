@@ -77,3 +77,30 @@ def example_build(tmp_path_factory: pytest.TempPathFactory) -> dict:
     ingest_report = api.ingest(EXAMPLE_RAW, "pour_balls", workspace)
     result = api.canonicalize(workspace, RunOptions(cer_design="gripper"))
     return {"workspace": workspace, "ingest": ingest_report, "result": result, "raw_before": raw_before}
+
+
+ONE_EPISODE = EXAMPLE_RAW / "episode_001"  # has all five phases
+ONE_EPISODE_NUM_POINTS = 4096
+
+
+@pytest.fixture(scope="session")
+def one_episode_dataset(request: pytest.FixtureRequest) -> tuple[Path, str]:
+    """One bundled example episode through the real pipeline, exported with 4096-point clouds.
+
+    Built under pytest's cache folder, so later sessions find every stage cached by the pipeline's
+    own keys. Returns (dataset root, repo id).
+    """
+    import shutil
+
+    from ved_data import api
+    from ved_data.stages.base import RunOptions
+
+    cache = Path(request.config.cache.mkdir("ved_data_one_episode"))
+    raw = cache / "raw"
+    if not (raw / ONE_EPISODE.name / "capture.json").is_file():
+        shutil.rmtree(raw, ignore_errors=True)
+        shutil.copytree(ONE_EPISODE, cache / "raw.partial" / ONE_EPISODE.name, dirs_exist_ok=True)
+        (cache / "raw.partial").rename(raw)
+    api.ingest(raw, "pour_balls", cache / "ws")
+    result = api.canonicalize(cache / "ws", RunOptions(), [f"export.num_points={ONE_EPISODE_NUM_POINTS}"])
+    return result.dataset_path, result.summary["repo_id"]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -32,26 +31,14 @@ from ved_data.geometry.rotations import axis_angle_to_matrix, geodesic_angle, ma
 
 torch.set_num_threads(1)
 REPO_ROOT = Path(__file__).resolve().parents[1]
-EXAMPLE_EPISODE = REPO_ROOT / "examples" / "raw" / "episode_001"  # has all five phases
-NUM_POINTS = 4096
+from conftest import ONE_EPISODE_NUM_POINTS as NUM_POINTS  # noqa: E402
 CHUNK = 20
 
 
 @pytest.fixture(scope="module")
-def example_dataset(request: pytest.FixtureRequest) -> tuple[Path, str]:
-    """One bundled example episode through the real pipeline (cached across runs by the pipeline's own keys)."""
-    from ved_data import api
-    from ved_data.stages.base import RunOptions
-
-    cache = Path(request.config.cache.mkdir("ved_data_one_episode"))
-    raw = cache / "raw"
-    if not (raw / EXAMPLE_EPISODE.name / "capture.json").is_file():
-        shutil.rmtree(raw, ignore_errors=True)
-        shutil.copytree(EXAMPLE_EPISODE, cache / "raw.partial" / EXAMPLE_EPISODE.name, dirs_exist_ok=True)
-        (cache / "raw.partial").rename(raw)
-    api.ingest(raw, "pour_balls", cache / "ws")
-    result = api.canonicalize(cache / "ws", RunOptions(), [f"export.num_points={NUM_POINTS}"])
-    return result.dataset_path, result.summary["repo_id"]
+def example_dataset(one_episode_dataset: tuple[Path, str]) -> tuple[Path, str]:
+    """The bundled example episode_001 exported with NUM_POINTS-point clouds (conftest)."""
+    return one_episode_dataset
 
 
 @pytest.fixture(scope="module")

@@ -199,3 +199,38 @@ def test_shape_errors():
         filter_trajectory(T[:, :3], w, np.ones(10, bool), FPS)
     with pytest.raises(ValueError):
         filter_trajectory(T, w[:-1], np.ones(10, bool), FPS)
+
+
+def constant_acceleration(n: int, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Poses `(n, 4, 4)` braking and turning at constant acceleration, fixed orientation; width `(n,)`."""
+    t = np.arange(n) / fps
+    p = np.array([0.1, -0.05, 0.6]) + t[:, None] * np.array([0.6, -0.3, 0.2]) + 0.5 * t[:, None] ** 2 * np.array([-2.0, 1.5, 0.5])
+    R = np.broadcast_to(axis_angle_to_matrix(np.array([0.3, 0.2, -0.4])), (n, 3, 3))
+    return make_pose(R, p), 0.04 + 0.0 * t
+
+
+def test_order_two_is_exact_on_constant_acceleration_including_ends():
+    """The default local parabola follows a reach that speeds up or brakes; a local line cannot."""
+    T, w = constant_acceleration(15, 10.0)                          # stays below the speed limit
+    out = filter_trajectory(T, w, np.ones(15, bool), 10.0)
+    assert out.keep.all() and out.stats["rejected_outliers"] == 0
+    np.testing.assert_allclose(out.T_cam_gripper[:, :3, 3], T[:, :3, 3], atol=1e-9)
+    line = filter_trajectory(T, w, np.ones(15, bool), 10.0, FilterConfig(pose_order=1))
+    assert np.max(np.linalg.norm(line.T_cam_gripper[:, :3, 3] - T[:, :3, 3], axis=1)) > 1e-3
+
+
+def test_smoothing_window_in_seconds_follows_the_frame_rate():
+    config = FilterConfig()
+    assert config.half_windows(10.0)[0] == 2 and config.half_windows(30.0)[0] == 6
+    assert config.half_windows(10.0)[1] == config.half_windows(30.0)[1] == config.rotation_half_window
+    frames = FilterConfig(pose_half_window_s=None, pose_half_window=4, rotation_half_window=None)
+    assert frames.half_windows(10.0)[:2] == frames.half_windows(30.0)[:2] == (4, 4)
+    # a shorter time window at 10 fps tracks a fast, curving reach better than a long one
+    n, fps = 40, 10.0
+    t = np.arange(n) / fps
+    p = np.stack([0.2 * np.sin(4.0 * t), 0.1 * np.cos(3.0 * t), 0.6 + 0.05 * t], axis=1)
+    T = make_pose(np.broadcast_to(np.eye(3), (n, 3, 3)), p)
+    short = filter_trajectory(T, np.full(n, 0.04), np.ones(n, bool), fps)
+    long = filter_trajectory(T, np.full(n, 0.04), np.ones(n, bool), fps, FilterConfig(pose_half_window_s=0.6))
+    err = lambda out: np.mean(np.linalg.norm(out.T_cam_gripper[:, :3, 3] - p, axis=1))
+    assert err(short) < 0.5 * err(long)

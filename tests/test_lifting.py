@@ -21,6 +21,8 @@ from ved_data.perception.lifting import (
     project,
     robust_rigid_fit,
     sample_landmark_depth,
+    self_calibrate_hidden_tips,
+    thumb_sample_on_other_finger,
 )
 
 K = (600.0, 600.0, 320.0, 240.0)
@@ -272,3 +274,43 @@ def test_measured_fingertip_wins_over_a_wrong_model_thumb():
     result = lift_landmarks(pixels, wrong, spoil(exact, rng), K)
     assert result.valid and not result.inliers[4]
     assert np.linalg.norm(result.landmarks_cam[4] - surface_truth(joints)[4]) < 0.006
+
+
+def test_thumb_sample_on_another_finger_is_an_occluder_but_a_pinch_is_not():
+    """Seen from the back of the hand, the thumb tip's pixel shows the index finger in front of it."""
+    joints, *_ = scene()
+    measured = joints.copy()
+    measured[4] = joints[6] + [0.008, 0.0, -0.005]                  # on the index PIP's skin
+    assert thumb_sample_on_other_finger(measured, LiftConfig())
+    measured[4] = joints[8] + [0.008, 0.0, 0.0]                     # pinching the index tip
+    measured[6] = joints[6]
+    assert not thumb_sample_on_other_finger(measured, LiftConfig())
+
+
+def test_hidden_thumb_tip_takes_its_depth_from_the_frames_where_it_was_seen():
+    """MediaPipe's thumb 4 cm too near the camera in every frame; the tip is seen in two frames and
+    hidden (a depth hole) in two. Per frame the hidden tip would follow the wrong model; calibrated
+    on the seen frames, it lands on the true tip."""
+    angles = (0.3, -0.4, 2.8)
+    config = LiftConfig()
+    results, pixels_all, truths = [], [], []
+    for frame in range(4):
+        joints, world, pixels, exact, _, rng = scene(seed=7 + frame, angles=angles,
+                                                     position=(0.02 + 0.005 * frame, 0.03, 0.5))
+        wrong = world.copy()
+        wrong[4] += rotation(*angles).T @ np.array([0.0, 0.0, -0.04])   # model tip 4 cm nearer
+        depth = spoil(exact, rng)
+        if frame >= 2:
+            c, r = np.round(pixels[4]).astype(int)
+            depth[r - 7:r + 8, c - 7:c + 8] = 0.0
+        results.append(lift_landmarks(pixels, wrong, depth, K, config))
+        pixels_all.append(pixels)
+        truths.append(surface_truth(joints)[4])
+    per_frame_error = [np.linalg.norm(results[t].landmarks_cam[4] - truths[t]) for t in (2, 3)]
+    assert all(r.valid for r in results) and results[0].tip_measured[4] and not results[2].tip_measured[4]
+    assert min(per_frame_error) > 0.025, per_frame_error
+    moved = self_calibrate_hidden_tips(results, np.stack(pixels_all), K, config)
+    assert moved >= 2
+    calibrated_error = [np.linalg.norm(results[t].landmarks_cam[4] - truths[t]) for t in (2, 3)]
+    assert max(calibrated_error) < 0.008, calibrated_error
+    np.testing.assert_allclose(results[0].landmarks_cam[4], results[0].measured_cam[4])   # seen tips untouched

@@ -197,3 +197,20 @@ def test_recovery_eligible_rules():
     assert recovery_eligible(phase, width, T, distance, relaxed).tolist() == [True, False, True] + [False] * 7
     with pytest.raises(ValueError):
         recovery_eligible(phase, width[:-1], T, None)
+
+
+def test_noisy_hold_and_a_narrower_reopening_keep_all_phases():
+    """A partly hidden thumb makes the held width drift above the closed level, and the hand
+    re-opens less wide than it started: the hold must not be cut short, and release/retreat
+    must still be found."""
+    t = np.arange(N, dtype=float)
+    width = OPEN - (OPEN - CLOSED) * np.clip((t - 30) / 10, 0, 1)
+    width += 0.022 * np.exp(-0.5 * ((t - 62) / 5) ** 2)              # drift while holding
+    reopened = 0.065                                                  # below the open level
+    width = np.where(t >= 80, CLOSED + (reopened - CLOSED) * np.clip((t - 80) / 10, 0, 1), width)
+    phase = segment_phases(width, position_profile(), FPS)
+    assert_monotone(phase)
+    found = boundaries(phase)
+    assert set(found) == set(TRUE)
+    for name, frame in TRUE.items():
+        assert abs(found[name] - frame) <= 3, (name, found)

@@ -5,6 +5,10 @@ surface points and palm). Errors are over the frames the actions stage keeps. Ji
 norm of the second difference of position (m/frame²) and of the change of angular velocity
 (rad/frame²), before filtering (the raw per-frame gripper frames, valid runs only) and after.
 Lag is the shift (frames) maximising the cross-correlation of filtered and true velocity.
+The same jitter of the ground-truth trajectory itself (`jitter_*_truth`) is reported too: these
+second differences include real motion, so `raw / truth` bounds the reduction any filter can
+reach without flattening true accelerations (at 10 fps a hand reach changes speed within a few
+frames, and the bound on position can fall below 3x).
 """
 
 from __future__ import annotations
@@ -55,6 +59,7 @@ def lag_frames(estimate: np.ndarray, truth: np.ndarray) -> int:
 def evaluate_retarget(folders: list[Path], report) -> dict[str, Any]:
     t_err, r_err, w_err = [], [], []
     jitter_raw_p, jitter_f_p, jitter_raw_r, jitter_f_r, lags = [], [], [], [], []
+    jitter_true_p, jitter_true_r = [], []
     for episode in report.episodes:
         if episode.failed is not None:
             continue
@@ -71,6 +76,8 @@ def evaluate_retarget(folders: list[Path], report) -> dict[str, Any]:
         jitter_f_p.append(position_jitter(pose[:, :3, 3]))
         jitter_raw_r.append(angular_jitter(raw_pose[:, :3, :3]))
         jitter_f_r.append(angular_jitter(pose[:, :3, :3]))
+        jitter_true_p.append(position_jitter(true_pose[:, :3, 3]))
+        jitter_true_r.append(angular_jitter(true_pose[:, :3, :3]))
         lags.append(lag_frames(pose[:, :3, 3], true_pose[:, :3, 3]))
     figures: dict[str, Any] = {"episodes": len(t_err), "frames": int(sum(len(e) for e in t_err))}
     figures.update(percentile_figures("translation_mm", np.concatenate(t_err)))
@@ -83,6 +90,7 @@ def evaluate_retarget(folders: list[Path], report) -> dict[str, Any]:
         "jitter_angular_raw": raw_r, "jitter_angular_filtered": filt_r,
         "jitter_reduction": min(raw_p / filt_p, raw_r / filt_r),
         "jitter_reduction_position": raw_p / filt_p, "jitter_reduction_angular": raw_r / filt_r,
+        "jitter_position_truth": float(np.nanmean(jitter_true_p)), "jitter_angular_truth": float(np.nanmean(jitter_true_r)),
         "lag_frames": int(np.max(np.abs(lags))) if lags else 0,
         "lag_frames_per_episode": lags,
     })
