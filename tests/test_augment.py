@@ -30,7 +30,6 @@ from ved_data.export.lerobot_features import LABEL_CER, LABEL_SCENE, pack_cloud
 from ved_data.geometry.rotations import axis_angle_to_matrix, geodesic_angle, make_pose, matrix_to_axis_angle
 
 torch.set_num_threads(1)
-REPO_ROOT = Path(__file__).resolve().parents[1]
 from conftest import ONE_EPISODE_NUM_POINTS as NUM_POINTS  # noqa: E402
 CHUNK = 20
 

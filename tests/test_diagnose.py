@@ -28,7 +28,6 @@ from ved_data.export.frame_table import load_frame_table
 from ved_data.export.lerobot_features import LABEL_CER, LABEL_SCENE
 from ved_data.geometry.rotations import axis_angle_to_matrix, make_pose, pose_to_action
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
 from conftest import ONE_EPISODE_NUM_POINTS as NUM_POINTS  # noqa: E402
 
 
