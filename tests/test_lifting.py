@@ -283,7 +283,8 @@ def test_thumb_sample_on_another_finger_is_an_occluder_but_a_pinch_is_not():
     measured[4] = joints[6] + [0.008, 0.0, -0.005]                  # on the index PIP's skin
     assert thumb_sample_on_other_finger(measured, LiftConfig())
     measured[4] = joints[8] + [0.008, 0.0, 0.0]                     # pinching the index tip
-    measured[6] = joints[6]
+    assert not thumb_sample_on_other_finger(measured, LiftConfig())
+    measured[4] = 0.5 * (joints[8] + joints[12])                    # tripod: index and middle tips
     assert not thumb_sample_on_other_finger(measured, LiftConfig())
 
 

@@ -107,8 +107,15 @@ def voxel_keys(xyz: np.ndarray, voxel_size: float, origin: np.ndarray) -> np.nda
 
 
 def _axis_index(coordinate: np.ndarray, voxel_size: float, origin: float) -> np.ndarray:
-    """(N,) float64 voxel index along one axis (integer-valued), with the face nudge."""
-    return np.floor((coordinate.astype(np.float64, copy=False) - origin) / voxel_size + FACE_SNAP_VOXELS)
+    """(N,) float64 voxel index along one axis (integer-valued), with the face nudge.
+
+    Open3D's arithmetic, floor((p - origin) / voxel), done in place in one buffer (allocating a
+    temporary per operation was measurably slower on whole frames).
+    """
+    index = np.subtract(coordinate, origin, dtype=np.float64)
+    index /= voxel_size
+    index += FACE_SNAP_VOXELS
+    return np.floor(index, out=index)
 
 
 def _check_voxel_args(voxel_size: float, origin: np.ndarray | tuple[float, float, float]) -> np.ndarray:
@@ -219,7 +226,11 @@ def voxel_average_frame(
         return np.zeros((0, 3)), np.zeros((0, 3))
     cells = [int(np.floor((hi - lo) / voxel_size + FACE_SNAP_VOXELS)) + 1 for lo, hi in zip(origin, workspace.max_array)]
     index = [_axis_index(c, voxel_size, float(o)) for c, o in zip((x, y, z), origin)]
-    linear = (index[0] * cells[1] + index[1]) * cells[2] + index[2]
+    linear = index[0]  # (ix * ny + iy) * nz + iz, in place: these buffers are not needed again
+    linear *= cells[1]
+    linear += index[1]
+    linear *= cells[2]
+    linear += index[2]
     linear[~keep] = -1.0  # one sentinel key for every dropped pixel (NaN depth included)
     linear = linear.astype(np.int32 if cells[0] * cells[1] * cells[2] <= _INT32_KEY_LIMIT else np.int64)
     codes, uniques = pd.factorize(linear, sort=False)
@@ -235,9 +246,9 @@ def voxel_average_frame(
 
     xyz = np.stack([mean(x), mean(y), mean(z)], axis=1)
     if counts.max() <= _RGB_PACK_MAX_POINTS:
-        wide = rgb_u8.astype(np.int64)
-        packed = (wide[:, 0] << (2 * _RGB_PACK_BITS)) | (wide[:, 1] << _RGB_PACK_BITS) | wide[:, 2]
-        sums = np.bincount(group, weights=packed.astype(np.float64), minlength=n_bins)[first:].astype(np.int64)
+        # exact in float64: the packed value and every per-voxel sum stay below 2**51
+        packed = rgb_u8[:, 0] * float(1 << (2 * _RGB_PACK_BITS)) + rgb_u8[:, 1] * float(1 << _RGB_PACK_BITS) + rgb_u8[:, 2]
+        sums = np.bincount(group, weights=packed, minlength=n_bins)[first:].astype(np.int64)
         low = (1 << _RGB_PACK_BITS) - 1
         channel_sums = np.stack([sums >> (2 * _RGB_PACK_BITS), (sums >> _RGB_PACK_BITS) & low, sums & low], axis=1)
         rgb = channel_sums / counts[:, None]

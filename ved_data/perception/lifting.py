@@ -49,8 +49,10 @@ logger = logging.getLogger(__name__)
 #: Landmark indices of the five fingertips (thumb, index, middle, ring, pinky).
 FINGERTIP_IDS = (4, 8, 12, 16, 20)
 THUMB_TIP = 4
-#: Landmarks a visible thumb tip may legitimately touch (pinch): the index DIP and tip.
-THUMB_PINCH_PARTNERS = (7, 8)
+#: Knuckles (MCP) and middle joints (PIP) of the four fingers: a thumb-tip sample on one of them
+#: is on the back or side of the hand, in front of a tucked thumb. Their DIPs and tips are left
+#: out because a grasping thumb touches those (pinch, tripod grasp).
+THUMB_OCCLUDER_LANDMARKS = (5, 6, 9, 10, 13, 14, 17, 18)
 #: Distance (m) from each landmark's joint centre to the visible skin, MediaPipe order: wrist;
 #: thumb CMC, MCP, IP, tip; then index, middle, ring, pinky MCP, PIP, DIP, tip. Typical adult values.
 HAND_JOINT_RADIUS_M: tuple[float, ...] = (
@@ -109,10 +111,10 @@ class LiftConfig:
     thumb was measured 4-9 cm too near the camera while the sample was right. Beyond it, the
     sample is kept only if it keeps the finger's bone length (else it is background)."""
     thumb_on_finger_m: float = 0.03
-    """A thumb-tip sample this close to the sample of an index-to-pinky landmark (other than the
-    index DIP and tip, which a pinching thumb touches) lies on that finger: the thumb is tucked
-    behind the hand. On the synthetic benchmark a seen thumb tip was >= 48 mm from all of them,
-    a thumb tip sampled on the index finger 7-22 mm."""
+    """A thumb-tip sample this close to the sample of a finger's knuckle or middle joint
+    (:data:`THUMB_OCCLUDER_LANDMARKS`) lies on that finger: the thumb is tucked behind the hand.
+    On the synthetic benchmark a seen thumb tip was >= 48 mm from all of them, a thumb tip
+    sampled on the index finger 7-22 mm from the index PIP."""
     occluded_tip_gap_m: float = 0.014
     """An occluded tip lies at least this far behind its occluder (about a fingertip's thickness)."""
     tip_offset_frames: int = 6
@@ -422,8 +424,7 @@ def _fingertips_kinematically_consistent(measured: np.ndarray, world: np.ndarray
 
 def thumb_sample_on_other_finger(measured: np.ndarray, config: LiftConfig) -> bool:
     """True when the ``(21, 3)`` samples put the thumb tip on another finger (see ``thumb_on_finger_m``)."""
-    others = np.setdiff1d(np.arange(5, NUM_LANDMARKS), THUMB_PINCH_PARTNERS)
-    distance = np.linalg.norm(measured[others] - measured[THUMB_TIP], axis=1)
+    distance = np.linalg.norm(measured[list(THUMB_OCCLUDER_LANDMARKS)] - measured[THUMB_TIP], axis=1)
     return bool(np.isfinite(distance).any() and np.nanmin(distance) < config.thumb_on_finger_m)
 
 
