@@ -222,8 +222,8 @@ def test_order_two_is_exact_on_constant_acceleration_including_ends():
 def test_smoothing_window_in_seconds_follows_the_frame_rate():
     config = FilterConfig()
     assert config.half_windows(10.0)[0] == 2 and config.half_windows(30.0)[0] == 6
-    assert config.half_windows(10.0)[1] == config.half_windows(30.0)[1] == config.rotation_half_window
-    frames = FilterConfig(pose_half_window_s=None, pose_half_window=4, rotation_half_window=None)
+    assert config.half_windows(10.0)[1] == 2 and config.half_windows(30.0)[1] == 3
+    frames = FilterConfig(pose_half_window_s=None, pose_half_window=4, rotation_half_window_s=None)
     assert frames.half_windows(10.0)[:2] == frames.half_windows(30.0)[:2] == (4, 4)
     # a shorter time window at 10 fps tracks a fast, curving reach better than a long one
     n, fps = 40, 10.0

@@ -73,13 +73,19 @@ DEFAULT_MIN_OUTLIER_DISTANCE = 0.015  # m
 DEFAULT_MIN_OUTLIER_ANGLE = 0.5  # rad
 DEFAULT_MAX_GAP_FRAMES = 5
 DEFAULT_MIN_SPAN_FRAMES = 5
-# Smoother half windows. Position: 0.2 s (2 frames at 10 fps, where a hand reach changes speed
-# within a few frames; 6 at 30 fps). Rotation: 3 frames at any rate - orientation from the
-# thumb-index axis is the noisiest part, and a bad stretch (tips nearly touching) must not leak
-# more than 3 frames into its neighbours.
+# Smoother half windows and orders. Position: a local parabola over 0.2 s (2 frames at 10 fps,
+# where a hand reach changes speed within a few frames; 6 at 30 fps). Rotation: a local line
+# over 0.1 s (3 frames at 30 fps; the 2-frame floor at 10 fps) - the thumb-index axis is the
+# noisiest part, its error is mostly a slow bias (a hidden thumb) that a parabola's noisier
+# one-sided end fits amplify, and a bad stretch (tips nearly touching) must not leak far into
+# its neighbours.
 DEFAULT_POSE_HALF_WINDOW = 3
 DEFAULT_POSE_HALF_WINDOW_S = 0.2
-DEFAULT_ROTATION_HALF_WINDOW = 3
+DEFAULT_ROTATION_HALF_WINDOW_S = 0.1
+DEFAULT_ROTATION_ORDER = 1
+# Windows given in seconds are rounded to frames and at least this many (a line or parabola
+# through fewer than 5 frames averages almost nothing).
+MIN_HALF_WINDOW_FROM_SECONDS = 2
 DEFAULT_WIDTH_HALF_WINDOW = 2
 DEFAULT_SMOOTHING_ORDER = 2
 # Rounding of violation scores before tie-breaking (see `_reject_outliers`).
@@ -132,10 +138,13 @@ class FilterConfig(BaseModel):
     the same motion at any frame rate; overrides `pose_half_window` when set."""
     pose_order: Literal[1, 2] = DEFAULT_SMOOTHING_ORDER
     """Polynomial order of the pose smoother (1 = local line, 2 = local parabola)."""
-    rotation_half_window: int | None = Field(default=DEFAULT_ROTATION_HALF_WINDOW, ge=0)
-    """Half window (frames) of the rotation smoother (orientation from landmarks is far noisier
-    than position); None = the position's."""
-    rotation_order: Literal[1, 2] | None = None
+    rotation_half_window_s: float | None = Field(default=DEFAULT_ROTATION_HALF_WINDOW_S, ge=0)
+    """Half window (s) of the rotation smoother (orientation from landmarks is far noisier than
+    position); None = `rotation_half_window`."""
+    rotation_half_window: int | None = Field(default=None, ge=0)
+    """Half window (frames) of the rotation smoother when `rotation_half_window_s` is None;
+    None = the position's."""
+    rotation_order: Literal[1, 2] | None = DEFAULT_ROTATION_ORDER
     """Polynomial order of the rotation smoother; None = `pose_order`."""
     width_half_window: int = Field(default=DEFAULT_WIDTH_HALF_WINDOW, ge=0)
     """Half window (frames) of the width smoother (smaller, to keep grasp timing sharp)."""
@@ -145,10 +154,15 @@ class FilterConfig(BaseModel):
     """Polynomial order of the width smoother."""
 
     def half_windows(self, fps: float) -> tuple[int, int, int]:
-        """(position, rotation, width) half windows in frames at `fps` (seconds settings rounded, else frames)."""
-        pose = self.pose_half_window if self.pose_half_window_s is None else int(round(self.pose_half_window_s * fps))
-        rotation = pose if self.rotation_half_window is None else self.rotation_half_window
-        width = self.width_half_window if self.width_half_window_s is None else int(round(self.width_half_window_s * fps))
+        """(position, rotation, width) half windows in frames at `fps`: seconds settings rounded
+        (at least `MIN_HALF_WINDOW_FROM_SECONDS`), else the frame settings."""
+        def frames(seconds: float | None, fallback: int) -> int:
+            if seconds is None:
+                return fallback
+            return max(MIN_HALF_WINDOW_FROM_SECONDS, int(round(seconds * fps))) if seconds > 0 else 0
+        pose = frames(self.pose_half_window_s, self.pose_half_window)
+        rotation = frames(self.rotation_half_window_s, pose if self.rotation_half_window is None else self.rotation_half_window)
+        width = frames(self.width_half_window_s, self.width_half_window)
         return pose, rotation, width
     rotation_iterations: int = Field(default=2, ge=1)
     """Re-linearizations of the tangent-space rotation fit around the current estimate."""
