@@ -15,6 +15,7 @@ out = Console(soft_wrap=True)
 EXAMPLE_RAW = Path(__file__).resolve().parents[2] / "examples" / "raw"
 
 JsonOpt = typer.Option(False, "--json", help="End with one line holding all figures as a JSON object.")
+FpsOpt = typer.Option(10.0, "--fps", help="Frame rate of the generated episodes (same motion: scale --frames with it).")
 
 
 def _show(title: str, figures: dict[str, Any], as_json: bool) -> None:
@@ -34,13 +35,14 @@ def hands(
     frames: int = typer.Option(36, help="Frames per generated episode."),
     noise: bool = typer.Option(True, "--noise/--no-noise", help="RealSense-D415-like depth noise and holes."),
     seed: int = typer.Option(0),
+    fps: float = FpsOpt,
     with_example: bool = typer.Option(True, "--with-example/--no-example", help="Also score examples/raw."),
     as_json: bool = JsonOpt,
 ) -> None:
     """Detection rate, 2-D/3-D landmark error, grasp-point error, mask IoU, per-frame stage time."""
     from ved_data.bench.hands import bench_hands
 
-    figures = bench_hands(episodes, frames, noise, seed, EXAMPLE_RAW if with_example else None)
+    figures = bench_hands(episodes, frames, noise, seed, fps, EXAMPLE_RAW if with_example else None)
     _show("bench hands", figures, as_json)
 
 
@@ -48,13 +50,14 @@ def hands(
 def retarget(
     episodes: int = typer.Option(4), frames: int = typer.Option(36),
     noise: bool = typer.Option(True, "--noise/--no-noise"), seed: int = typer.Option(0),
+    fps: float = FpsOpt,
     with_example: bool = typer.Option(True, "--with-example/--no-example"),
     as_json: bool = JsonOpt,
 ) -> None:
     """Translation / rotation / width error after filtering, jitter before/after, lag."""
     from ved_data.bench.retarget import bench_retarget
 
-    figures = bench_retarget(episodes, frames, noise, seed, EXAMPLE_RAW if with_example else None)
+    figures = bench_retarget(episodes, frames, noise, seed, fps, EXAMPLE_RAW if with_example else None)
     _show("bench retarget", figures, as_json)
 
 

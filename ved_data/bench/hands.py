@@ -14,7 +14,6 @@ Definitions (so the benchmark measures the pipeline, not a definition mismatch):
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +21,7 @@ import cv2
 import numpy as np
 
 from ved_data import artifacts
-from ved_data.bench.synthetic import generate_benchmark_episodes, load_ground_truth, percentile_figures, run_stages
+from ved_data.bench.synthetic import load_ground_truth, percentile_figures, run_benchmark
 from ved_data.recipe import load_recipe
 from ved_data.workspace import read_manifest
 
@@ -78,18 +77,12 @@ def evaluate_hands(folders: list[Path], report, dilation_px: int) -> dict[str, A
 
 
 def bench_hands(
-    episodes: int = 4, frames: int = 36, depth_noise: bool = True, seed: int = 0,
+    episodes: int = 4, frames: int = 36, depth_noise: bool = True, seed: int = 0, fps: float = 10.0,
     include_example: Path | None = None, workdir: Path | None = None,
 ) -> dict[str, Any]:
     """Render `episodes` varied sequences (noise on by default), run hands + masks, score them."""
-    with tempfile.TemporaryDirectory(dir=workdir) as tmp:
-        root = Path(tmp)
-        folders = generate_benchmark_episodes(root / "raw", episodes, frames, depth_noise, seed)
-        if include_example is not None:
-            folders += sorted(p for p in Path(include_example).iterdir() if (p / "ground_truth").is_dir())
-        recipe = load_recipe("pour_balls")
-        report = run_stages(folders, root / "ws", ["hands", "masks"], recipe)
-        dilation = int(recipe.masks.get("dilation_px", 10))
-        figures = evaluate_hands(folders, report, dilation)
-    figures.update({"depth_noise": depth_noise, "seed": seed, "generated_episodes": episodes, "frames_per_episode": frames})
-    return figures
+    dilation = int(load_recipe("pour_balls").masks.get("dilation_px", 10))
+    return run_benchmark(
+        ["hands", "masks"], lambda folders, report: evaluate_hands(folders, report, dilation),
+        episodes, frames, depth_noise, seed, fps, include_example, workdir,
+    )

@@ -13,14 +13,13 @@ frames, and the bound on position can fall below 3x).
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ved_data import artifacts
-from ved_data.bench.synthetic import generate_benchmark_episodes, load_ground_truth, percentile_figures, run_stages
+from ved_data.bench.synthetic import load_ground_truth, percentile_figures, run_benchmark
 from ved_data.geometry.rotations import geodesic_angle, matrix_to_axis_angle
 
 MAX_LAG_FRAMES = 5
@@ -98,15 +97,8 @@ def evaluate_retarget(folders: list[Path], report) -> dict[str, Any]:
 
 
 def bench_retarget(
-    episodes: int = 4, frames: int = 36, depth_noise: bool = True, seed: int = 0,
+    episodes: int = 4, frames: int = 36, depth_noise: bool = True, seed: int = 0, fps: float = 10.0,
     include_example: Path | None = None, workdir: Path | None = None,
 ) -> dict[str, Any]:
-    with tempfile.TemporaryDirectory(dir=workdir) as tmp:
-        root = Path(tmp)
-        folders = generate_benchmark_episodes(root / "raw", episodes, frames, depth_noise, seed)
-        if include_example is not None:
-            folders += sorted(p for p in Path(include_example).iterdir() if (p / "ground_truth").is_dir())
-        report = run_stages(folders, root / "ws", ["actions"])
-        figures = evaluate_retarget(folders, report)
-    figures.update({"depth_noise": depth_noise, "seed": seed, "generated_episodes": episodes, "frames_per_episode": frames})
-    return figures
+    """Render `episodes` varied sequences (noise on by default), run up to actions, score them."""
+    return run_benchmark(["actions"], evaluate_retarget, episodes, frames, depth_noise, seed, fps, include_example, workdir)

@@ -62,20 +62,51 @@ def load_ground_truth(episode_folder: Path) -> GroundTruth:
 
 
 def generate_benchmark_episodes(
-    root: Path, n_episodes: int, n_frames: int, depth_noise: bool, seed: int
+    root: Path, n_episodes: int, n_frames: int, depth_noise: bool, seed: int, fps: float = 10.0
 ) -> list[Path]:
-    """Varied episodes (poses, objects, distance 0.4–1.0 m, occlusion) with noise forced on or off."""
+    """Varied episodes (poses, objects, distance 0.4–1.0 m, occlusion) with noise forced on or off.
+
+    The scripted motion spans the episode's frames, so at a higher `fps` pass proportionally more
+    frames for the same motion over the same duration (e.g. 30 fps: 3x the frames of 10 fps).
+    """
     from ved_data.synth import SynthEpisodeConfig, render_episode, write_episode
     from ved_data.synth.writer import dataset_episode_config
 
     folders = []
     for index in range(n_episodes):
-        config = replace(dataset_episode_config(SynthEpisodeConfig(n_frames=n_frames), seed, index), depth_noise=depth_noise)
+        base = SynthEpisodeConfig(n_frames=n_frames, fps=fps)
+        config = replace(dataset_episode_config(base, seed, index), depth_noise=depth_noise)
         folder = Path(root) / f"synth_{index:03d}"
         logger.info("rendering benchmark episode %d/%d (%d frames)", index + 1, n_episodes, n_frames)
         write_episode(render_episode(config), folder)
         folders.append(folder)
     return folders
+
+
+def run_benchmark(
+    stages: Sequence[str],
+    evaluate,
+    episodes: int,
+    frames: int,
+    depth_noise: bool,
+    seed: int,
+    fps: float = 10.0,
+    include_example: Path | None = None,
+    workdir: Path | None = None,
+) -> dict:
+    """Render episodes into a temporary folder, run `stages` on them (and the example episodes),
+    and return `evaluate(folders, report)` with the settings added."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(dir=workdir) as tmp:
+        root = Path(tmp)
+        folders = generate_benchmark_episodes(root / "raw", episodes, frames, depth_noise, seed, fps)
+        if include_example is not None:
+            folders += sorted(p for p in Path(include_example).iterdir() if (p / GROUND_TRUTH_DIR).is_dir())
+        figures = evaluate(folders, run_stages(folders, root / "ws", stages))
+    figures.update({"depth_noise": depth_noise, "seed": seed, "generated_episodes": episodes,
+                    "frames_per_episode": frames, "generated_fps": fps})
+    return figures
 
 
 def run_stages(folders: Sequence[Path], workspace: Path, stages: Sequence[str], recipe: Recipe | None = None) -> RunReport:
