@@ -8,6 +8,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
+from ved_data.geometry.camera import project_points
 import pytest
 
 from ved_data.synth import (
@@ -97,7 +99,7 @@ def test_tip_surface_points_lie_on_the_hand_in_front_of_the_pads(small_episode):
     assert np.all(depth_gap > 0.005) and np.all(depth_gap < 0.03)  # in front of the pad's centre
     # Where the depth image shows the tip, it shows this very point.
     for t, k in zip(*np.nonzero(ep.tip_surface_visible)):
-        u, v = np.round(ep.camera.project(ep.tip_surface_cam[t, k][None].astype(np.float64))[0]).astype(int)
+        u, v = np.round(project_points(ep.tip_surface_cam[t, k][None].astype(np.float64), ep.camera)[0][0]).astype(int)
         assert ep.mask[t, v, u] and abs(ep.depth_m[t, v, u] - ep.tip_surface_cam[t, k, 2]) < 0.005
     assert ep.tip_surface_visible.mean() > 0.5
 

@@ -17,7 +17,7 @@ from ved_data.synth.episode import (
     gripper_frame,
     render_episode,
 )
-from ved_data.synth.render import CameraIntrinsics
+from ved_data.geometry.camera import CameraIntrinsics
 from ved_data.synth.skeleton import HandPose, HandShape, pose_hand
 from ved_data.synth.writer import generate_dataset, load_masks, write_episode
 

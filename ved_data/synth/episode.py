@@ -25,7 +25,8 @@ import numpy as np
 
 from ved_data.synth import scene as scene_mod
 from ved_data.synth.depth_noise import D415NoiseModel, apply_depth_noise
-from ved_data.synth.render import CameraIntrinsics, Lighting, render_frame, sphere_trace
+from ved_data.geometry.camera import CameraIntrinsics, project_points
+from ved_data.synth.render import Lighting, render_frame, sphere_trace
 from ved_data.synth.sdf_hand import FLATTEN, HandSDF, build_hand_sdf
 from ved_data.synth.skeleton import (
     FINGER_KEYPOINTS,
@@ -476,11 +477,11 @@ def render_episode(config: SynthEpisodeConfig) -> SynthEpisode:
         depth[t] = (apply_depth_noise(frame.depth_m, frame.color, camera.fx, frame_rng, config.depth_noise_model)
                     if config.depth_noise else frame.depth_m)
         keypoints_cam[t] = skeleton_cam.keypoints
-        keypoints_2d[t] = camera.project(skeleton_cam.keypoints)
+        keypoints_2d[t] = project_points(skeleton_cam.keypoints, camera)[0]
         visible[t] = keypoint_visibility(keypoints_cam[t], keypoints_2d[t], frame.depth_m, frame.mask, offsets)
         centres[t] = fingertip_cap_centres(skeleton_cam)
         tips[t] = tip_surface_points(sdf, centres[t])
-        uv = np.round(camera.project(tips[t])).astype(int)
+        uv = np.round(project_points(tips[t], camera)[0]).astype(int)
         inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
         uvc = np.clip(uv, 0, [w - 1, h - 1])
         tips_visible[t] = inside & frame.mask[uvc[:, 1], uvc[:, 0]] & (

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import open3d as o3d
 
+from ved_data.geometry.camera import CameraIntrinsics, ray_grid
 from ved_data.synth import scene as scene_mod
 from ved_data.synth.sdf_hand import MAX_SMOOTH_BULGE, CapsuleSet, HandSDF
 from ved_data.synth.skeleton import MM
@@ -42,34 +43,6 @@ SKIN_ALBEDO_SRGB = np.array([224.0, 172.0, 150.0]) / 255.0
 SKIN_ALBEDO_NOISE = 0.01
 WRAP_RGB = np.array([0.45, 0.25, 0.20])
 """Wrapped-Lambert wrap per colour channel: a cheap look of light scattered under skin."""
-
-
-@dataclass(frozen=True)
-class CameraIntrinsics:
-    """Pinhole camera, OpenCV convention, no distortion."""
-
-    width: int = 640
-    height: int = 480
-    fx: float = 600.0
-    fy: float = 600.0
-    cx: float = 319.5
-    cy: float = 239.5
-
-    def pixel_rays(self) -> np.ndarray:
-        """(H·W, 3) ray directions through pixel centres, row-major, scaled to z = 1."""
-        u, v = np.meshgrid(np.arange(self.width, dtype=float), np.arange(self.height, dtype=float))
-        return np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u)], -1).reshape(-1, 3)
-
-    def project(self, points_cam: np.ndarray) -> np.ndarray:
-        """(N, 2) pixel coordinates (u, v) of (N, 3) camera-frame points."""
-        if points_cam.ndim != 2 or points_cam.shape[1] != 3:
-            raise ValueError(f"points_cam must be (N, 3), got {points_cam.shape}")
-        z = points_cam[:, 2]
-        return np.stack([self.fx * points_cam[:, 0] / z + self.cx, self.fy * points_cam[:, 1] / z + self.cy], -1)
-
-    def to_dict(self) -> dict:
-        return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
-                "cx": self.cx, "cy": self.cy, "distortion": None}
 
 
 @dataclass(frozen=True)
@@ -257,7 +230,8 @@ def render_frame(
 ) -> RenderedFrame:
     """Render one RGB-D frame of the hand in the scene (everything in the camera frame)."""
     h, w = camera.height, camera.width
-    dirs = camera.pixel_rays()
+    ray_x, ray_y = ray_grid(camera)
+    dirs = np.stack([ray_x.reshape(-1), ray_y.reshape(-1), np.ones(ray_x.size)], axis=-1)
     norms = np.linalg.norm(dirs, axis=1)
     unit = dirs / norms[:, None]
     zeros = np.zeros_like(unit)

@@ -92,7 +92,7 @@ def capture_dict(episode: SynthEpisode) -> dict:
     """The capture.json content of an episode."""
     return {
         "schema_version": SCHEMA_VERSION,
-        "camera": episode.camera.to_dict(),
+        "camera": {name: getattr(episode.camera, name) for name in ("width", "height", "fx", "fy", "cx", "cy", "distortion")},
         "depth_scale": DEPTH_SCALE,
         "depth_registered_to_color": True,
         "fps": float(episode.config.fps),
