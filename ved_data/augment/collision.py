@@ -40,7 +40,7 @@ def close_pairs(hashed: np.ndarray, probes: np.ndarray, radius: float) -> tuple[
     dims = np.floor((top - origin) / radius).astype(np.int64) + 2
     cells = np.floor((hashed - origin) / radius).astype(np.int64)
     keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
-    order = np.argsort(keys, kind="stable")
+    order = np.argsort(keys)  # any order among equal keys will do
     keys = keys[order]
     probe_cells = (np.floor((probes - origin) / radius).astype(np.int64)[:, None, :] + _NEIGHBOUR_OFFSETS[None]).reshape(-1, 3)
     probe_keys = (probe_cells[:, 0] * dims[1] + probe_cells[:, 1]) * dims[2] + probe_cells[:, 2]

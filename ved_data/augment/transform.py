@@ -158,7 +158,8 @@ class ConfigDecorrelationAugment:
         T = pose_from_cer(cer_pose)
         cloud = _numpy(item["point_cloud"]).reshape(-1, POINT_CHANNELS)
         labels = _numpy(item["point_cloud_label"]).reshape(-1)
-        obstacles = self.obstacles(cloud[labels == LABEL_SCENE, :3], cloud[labels == LABEL_CER, :3], T, width)
+        scene, demo_cer = split_cloud(cloud, labels)
+        obstacles = self.obstacles(scene[:, :3], demo_cer[:, :3], T, width)
         perturbation = self.propose(T, width, obstacles, rng)
         if perturbation is None:
             return item, AugmentOutcome.GAVE_UP
@@ -198,6 +199,20 @@ class ConfigDecorrelationAugment:
         return replace_cer_points(cloud, labels, cer, len(labels), seed)
 
 
+def split_cloud(cloud: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(scene rows, CER rows) of a packed (N, 6) cloud with (N,) labels.
+
+    The export (and `replace_cer_points`) lay a cloud out as scene rows, then CER rows, then
+    padding, so the two blocks are usually plain slices — a boolean gather of a 16k-row cloud
+    cost ~0.2 ms per sample, a tenth of the augmentation budget. Any other layout is gathered.
+    """
+    n_scene = int(np.count_nonzero(labels == LABEL_SCENE))
+    n_cer = int(np.count_nonzero(labels == LABEL_CER))
+    if np.all(labels[:n_scene] == LABEL_SCENE) and np.all(labels[n_scene : n_scene + n_cer] == LABEL_CER):
+        return cloud[:n_scene], cloud[n_scene : n_scene + n_cer]
+    return cloud[labels == LABEL_SCENE], cloud[labels == LABEL_CER]
+
+
 def replace_cer_points(cloud: np.ndarray, labels: np.ndarray, cer: np.ndarray, num_points: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Packed (N*6,) float32 cloud and (N,) uint8 labels: the scene of `cloud` (N, 6) plus a new CER (K, 3), black.
 
@@ -206,7 +221,7 @@ def replace_cer_points(cloud: np.ndarray, labels: np.ndarray, cer: np.ndarray, n
     """
     if cloud.ndim != 2 or cloud.shape[1] != POINT_CHANNELS or labels.shape != (len(cloud),) or np.shape(cer)[1:] != (3,):
         raise ValueError(f"replace_cer_points: expected cloud (N, 6), labels (N,), cer (K, 3); got {cloud.shape}, {labels.shape}, {np.shape(cer)}")
-    scene = cloud[labels == LABEL_SCENE]
+    scene, _ = split_cloud(cloud, labels)
     if len(scene) + len(cer) <= num_points:
         # What pack_cloud returns when nothing is subsampled (scene rows, CER rows, zero padding),
         # written in place: one pass instead of three over a 100k-float cloud.
