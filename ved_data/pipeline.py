@@ -15,6 +15,7 @@ import os
 import time
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
@@ -203,6 +204,30 @@ def _with_dependencies(stage_names: Iterable[str]) -> set[str]:
     return needed
 
 
+WORKER_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextmanager
+def _single_threaded_workers():
+    """Worker processes get one BLAS/OpenMP thread each: the parallelism is the processes.
+
+    Measured here: with 2 workers each starting a multi-threaded BLAS on 2 cores, the mask stage's
+    small matrix products slowed by more than 10x (threads spinning against each other).
+    Spawned children inherit the environment, so it is set around the pool and restored after.
+    """
+    saved = {name: os.environ.get(name) for name in WORKER_THREAD_VARIABLES}
+    for name in WORKER_THREAD_VARIABLES:
+        os.environ.setdefault(name, "1")
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
 def default_jobs() -> int:
     return max(1, os.cpu_count() or 1)
 
@@ -234,7 +259,7 @@ def run_episodes(
                 on_episode_done(result)
     else:
         context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        with _single_threaded_workers(), ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
             futures = [pool.submit(run_episode, ws.root, f, stage_names, recipe, options) for f in episode_folders]
             for future in as_completed(futures):
                 result = future.result()
