@@ -197,7 +197,7 @@ def status(workspace: Path, options: RunOptions | None = None) -> list[StatusRow
             if episode is None:
                 rows.append(StatusRow(name, stage.name, "failed", open_error, 0))
                 break
-            stage_options = options or _latest_options(root, existing)
+            stage_options = options or latest_options(root, existing)
             expected = stage.cache_key(state.recipe, stage_options, {d: keys.get(d, "") for d in stage.depends_on}, episode)
             keys[stage.name] = expected
             if expected in existing:
@@ -213,7 +213,7 @@ def status(workspace: Path, options: RunOptions | None = None) -> list[StatusRow
     return rows
 
 
-def _latest_options(stage_root: Path, keys: list[str]) -> RunOptions:
+def latest_options(stage_root: Path, keys: list[str]) -> RunOptions:
     """The run options of the most recently written artifact under `stage_root` (defaults if none)."""
     manifests = [(root / "manifest.json") for root in (stage_root / k for k in keys)]
     manifests = [m for m in manifests if m.is_file()]

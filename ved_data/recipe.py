@@ -17,14 +17,14 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from ved_data.cer import DAHUAN_AG95_MAX_WIDTH_M, PAPER_BAR_THICKNESS_M, PAPER_FINGER_SIZE_M
 from ved_data.errors import RecipeError
+from ved_data.geometry.voxel import PAPER_VOXEL_SIZE_M, PAPER_WORKSPACE_MAX_M, PAPER_WORKSPACE_MIN_M
 from ved_data.resources import pipelines_dir
 
 # The method paper's reference values (appendix "Implementation Details") are named once, where
-# the code that uses them lives; the recipe takes them as its defaults.
-from ved_data.cer import DAHUAN_AG95_MAX_WIDTH_M, PAPER_BAR_THICKNESS_M, PAPER_FINGER_SIZE_M  # noqa: E402
-from ved_data.geometry.voxel import PAPER_VOXEL_SIZE_M, PAPER_WORKSPACE_MAX_M, PAPER_WORKSPACE_MIN_M  # noqa: E402
-
+# the code that uses them lives (ved_data.cer, ved_data.geometry.voxel); the recipe takes them as
+# its defaults.
 PAPER_MASK_DILATION_PX = 10
 PAPER_ACTION_CHUNK = 20
 DEFAULT_NUM_POINTS = 16384

@@ -15,7 +15,7 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
-from ved_data.api import _latest_options, load_state
+from ved_data.api import latest_options, load_state
 from ved_data.capture import RawEpisode, open_episode
 from ved_data.errors import VedError
 from ved_data.stages import STAGES
@@ -75,7 +75,7 @@ def resolve_episode_artifacts(workspace: Path, episode: str, options: RunOptions
         existing = completed_keys(root)
         expected = None
         if raw is not None:
-            stage_options = options or _latest_options(root, existing)
+            stage_options = options or latest_options(root, existing)
             upstream = {dep: expected_keys.get(dep, "") for dep in stage.depends_on}
             expected = stage.cache_key(state.recipe, stage_options, upstream, raw)
             expected_keys[stage.name] = expected
