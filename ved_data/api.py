@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from ved_data import __version__
-from ved_data.capture import discover_episodes
+from ved_data.capture import RawEpisode, discover_episodes
 from ved_data.errors import VedError
 from ved_data.pipeline import CANONICAL_STAGES, INGEST_STAGES, EpisodeReport, RunReport, run_episodes, run_stage
 from ved_data.recipe import Recipe, load_recipe, recipe_from_dict
@@ -173,7 +173,7 @@ def status(workspace: Path, options: RunOptions | None = None) -> list[StatusRow
     the options its most recent artifact was made with).
     """
     from ved_data.capture import open_episode
-    from ved_data.workspace import completed_keys, folder_size
+    from ved_data.workspace import folder_size
 
     ws = Workspace(Path(workspace))
     state = load_state(ws)
@@ -189,17 +189,13 @@ def status(workspace: Path, options: RunOptions | None = None) -> list[StatusRow
             open_error = ""
         except VedError as error:
             episode, open_error = None, str(error)
-        keys: dict[str, str] = {}
-        for stage in (s for s in STAGES if s.per_episode):
-            root = ws.stage_root(name, stage.name)
-            existing = completed_keys(root)
-            failure = ws.failure_file(name, stage.name)
-            if episode is None:
-                rows.append(StatusRow(name, stage.name, "failed", open_error, 0))
-                break
-            stage_options = options or latest_options(root, existing)
-            expected = stage.cache_key(state.recipe, stage_options, {d: keys.get(d, "") for d in stage.depends_on}, episode)
-            keys[stage.name] = expected
+        if episode is None:
+            rows.append(StatusRow(name, "ingest", "failed", open_error, 0))
+            continue
+        for stage_name, (expected, existing) in expected_keys(ws, state.recipe, episode, options).items():
+            root = ws.stage_root(name, stage_name)
+            failure = ws.failure_file(name, stage_name)
+            stage = stage_by_name(stage_name)
             if expected in existing:
                 manifest = read_manifest(root / expected) or {}
                 detail = ", ".join(f"{k}={v}" for k, v in sorted(manifest.get("counters", {}).items()))
@@ -211,6 +207,26 @@ def status(workspace: Path, options: RunOptions | None = None) -> list[StatusRow
             else:
                 rows.append(StatusRow(name, stage.name, "missing", "", 0))
     return rows
+
+
+def expected_keys(
+    ws: Workspace, recipe: Recipe, episode: RawEpisode, options: RunOptions | None = None
+) -> dict[str, tuple[str, list[str]]]:
+    """Per-episode stage → (the cache key a run would use now, the completed keys on disk).
+
+    Computed as a run computes them, down the stage chain from the raw files; `options` picks the
+    canonical variant (default: the options of the stage's most recent artifact).
+    """
+    from ved_data.workspace import completed_keys
+
+    result: dict[str, tuple[str, list[str]]] = {}
+    for stage in (s for s in STAGES if s.per_episode):
+        root = ws.stage_root(episode.name, stage.name)
+        existing = completed_keys(root)
+        stage_options = options or latest_options(root, existing)
+        upstream = {dep: result[dep][0] for dep in stage.depends_on}
+        result[stage.name] = (stage.cache_key(recipe, stage_options, upstream, episode), existing)
+    return result
 
 
 def latest_options(stage_root: Path, keys: list[str]) -> RunOptions:

@@ -15,7 +15,7 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
-from ved_data.api import latest_options, load_state
+from ved_data.api import expected_keys, load_state
 from ved_data.capture import RawEpisode, open_episode
 from ved_data.errors import VedError
 from ved_data.stages import STAGES
@@ -68,17 +68,11 @@ def resolve_episode_artifacts(workspace: Path, episode: str, options: RunOptions
     except VedError as error:
         logger.warning("%s: raw episode unavailable (%s); showing the latest artifact of each stage", episode, error)
         raw = None
-    expected_keys: dict[str, str] = {}
+    keys = expected_keys(ws, state.recipe, raw, options) if raw is not None else {}
     resolved: dict[str, StageArtifact] = {}
     for stage in (s for s in STAGES if s.per_episode):
         root = ws.stage_root(episode, stage.name)
-        existing = completed_keys(root)
-        expected = None
-        if raw is not None:
-            stage_options = options or latest_options(root, existing)
-            upstream = {dep: expected_keys.get(dep, "") for dep in stage.depends_on}
-            expected = stage.cache_key(state.recipe, stage_options, upstream, raw)
-            expected_keys[stage.name] = expected
+        expected, existing = keys.get(stage.name, (None, completed_keys(root)))
         if expected is not None and expected in existing:
             resolved[stage.name] = StageArtifact(stage.name, root / expected, expected, True)
         elif existing:
