@@ -80,15 +80,16 @@ class CanonicalStage(Stage):
             return color, depth
 
         background = seen = background_depth = None
+        decoded: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         if remove_embodiment:
             sample = np.unique(kept[np.linspace(0, len(kept) - 1, min(len(kept), MAX_BACKGROUND_FRAMES)).round().astype(int)])
-            loaded = [load(int(r)) for r in sample]
-            background, seen = episode_background(np.stack([c for c, _ in loaded]), masks[sample])
-            background_depth, _ = masked_median(np.stack([d for _, d in loaded]), masks[sample])
+            decoded = {int(r): load(int(r)) for r in sample}  # reused by the loop below: decode once
+            background, seen = episode_background(np.stack([c for c, _ in decoded.values()]), masks[sample])
+            background_depth, _ = masked_median(np.stack([d for _, d in decoded.values()]), masks[sample])
 
         clouds, labels, views, depth_views = [], [], [], []
         for row in kept:
-            color, depth = load(int(row))
+            color, depth = decoded.pop(int(row), None) or load(int(row))
             mask = masks[row] if remove_embodiment else None
             xyz, rgb = canonical_scene_cloud(color, depth, intrinsics, mask, workspace, voxel)
             cloud = [np.concatenate([xyz, rgb], axis=1)]
