@@ -276,6 +276,35 @@ def test_measured_fingertip_wins_over_a_wrong_model_thumb():
     assert np.linalg.norm(result.landmarks_cam[4] - surface_truth(joints)[4]) < 0.006
 
 
+def test_seen_fingertip_wins_over_a_model_tip_far_behind_it():
+    """MediaPipe's 3D index tip sometimes lies 25-40 mm *behind* a plainly visible tip of a finger
+    pointing away from the camera: the sample then looks like an occluder in front of the
+    model, but the depth runs on without a step from the seen DIP, so it is the finger, and it
+    is kept."""
+    angles = (-1.2, 0.5, 2.8)
+    joints, world, pixels, exact, _, rng = scene(seed=8, angles=angles)
+    assert joints[8, 2] > joints[7, 2] + 0.005             # the index points away from the camera
+    wrong = world.copy()
+    wrong[8] += rotation(*angles).T @ [0.0, 0.0, 0.04]     # index tip 4 cm too far from the camera
+    result = lift_landmarks(pixels, wrong, spoil(exact, rng), K)
+    assert result.valid and result.tip_measured[8]
+    assert np.linalg.norm(result.landmarks_cam[8] - surface_truth(joints)[8]) < 0.006
+
+
+def test_object_hiding_tip_and_distal_joint_is_still_an_occluder():
+    """An object in front of the index DIP and tip: both samples lie on the object, with no depth
+    step between them; the DIP's sample is itself in front of the model, so it is no anchor and
+    the object is not taken for the fingertip."""
+    joints, world, pixels, exact, _, rng = scene(seed=5)
+    spoiled = spoil(exact, rng)
+    lo = np.floor(np.minimum(pixels[7], pixels[8])).astype(int) - 10
+    hi = np.ceil(np.maximum(pixels[7], pixels[8])).astype(int) + 10
+    spoiled[lo[1]:hi[1], lo[0]:hi[0]] = min(joints[7, 2], joints[8, 2]) - 0.04
+    result = lift_landmarks(pixels, world, spoiled, K)
+    assert result.valid and not result.tip_measured[8]
+    assert np.linalg.norm(result.landmarks_cam[8] - surface_truth(joints)[8]) < 0.012
+
+
 def test_thumb_sample_on_another_finger_is_an_occluder_but_a_pinch_is_not():
     """Seen from the back of the hand, the thumb tip's pixel shows the index finger in front of it."""
     joints, *_ = scene()

@@ -8,7 +8,13 @@ Lag is the shift (frames) maximising the cross-correlation of filtered and true 
 The same jitter of the ground-truth trajectory itself (`jitter_*_truth`) is reported too: these
 second differences include real motion, so `raw / truth` bounds the reduction any filter can
 reach without flattening true accelerations (at 10 fps a hand reach changes speed within a few
-frames, and the bound on position can fall below 3x).
+frames, and the bound on position can fall below 3x). `jitter_error_*` apply the same measure to
+the error trajectory (estimate minus truth; for rotations R_true^T R_est), which holds noise and
+no motion: its reduction is what the filter does to noise alone.
+
+Rotation errors are also split by what the camera sees (`rotation_deg_median_tips_seen`: both tip
+surface points visible; `..._tip_hidden`: one hidden, mostly the thumb behind the grasped
+object), because the two have different causes and remedies (see docs/conventions.md).
 """
 
 from __future__ import annotations
@@ -55,10 +61,17 @@ def lag_frames(estimate: np.ndarray, truth: np.ndarray) -> int:
     return best
 
 
+def rotation_error_path(rotations: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) error rotations R_true^T R_est: constant when the estimate is off by a fixed
+    rotation, so their jitter is noise only."""
+    return np.einsum("tji,tjk->tik", truth, rotations)
+
+
 def evaluate_retarget(folders: list[Path], report) -> dict[str, Any]:
-    t_err, r_err, w_err = [], [], []
+    t_err, r_err, w_err, tips_seen = [], [], [], []
     jitter_raw_p, jitter_f_p, jitter_raw_r, jitter_f_r, lags = [], [], [], [], []
     jitter_true_p, jitter_true_r = [], []
+    error_jitter = {"raw_p": [], "f_p": [], "raw_r": [], "f_r": []}
     for episode in report.episodes:
         if episode.failed is not None:
             continue
@@ -69,6 +82,7 @@ def evaluate_retarget(folders: list[Path], report) -> dict[str, Any]:
         pose, true_pose = actions["pose"][kept], truth.T_cam_gripper[kept]
         t_err.append(1e3 * np.linalg.norm(pose[:, :3, 3] - true_pose[:, :3, 3], axis=1))
         r_err.append(np.degrees(geodesic_angle(pose[:, :3, :3], true_pose[:, :3, :3])))
+        tips_seen.append(truth.tip_surface_visible[kept].all(axis=1))
         w_err.append(1e3 * np.abs(actions["width"][kept] - truth.gripper_width[kept]))
         raw_pose = np.where(raw["valid"].astype(bool)[:, None, None], raw["T_cam_gripper"], np.nan)[kept]
         jitter_raw_p.append(position_jitter(raw_pose[:, :3, 3]))
@@ -78,9 +92,17 @@ def evaluate_retarget(folders: list[Path], report) -> dict[str, Any]:
         jitter_true_p.append(position_jitter(true_pose[:, :3, 3]))
         jitter_true_r.append(angular_jitter(true_pose[:, :3, :3]))
         lags.append(lag_frames(pose[:, :3, 3], true_pose[:, :3, 3]))
+        error_jitter["raw_p"].append(position_jitter(raw_pose[:, :3, 3] - true_pose[:, :3, 3]))
+        error_jitter["f_p"].append(position_jitter(pose[:, :3, 3] - true_pose[:, :3, 3]))
+        error_jitter["raw_r"].append(angular_jitter(rotation_error_path(raw_pose[:, :3, :3], true_pose[:, :3, :3])))
+        error_jitter["f_r"].append(angular_jitter(rotation_error_path(pose[:, :3, :3], true_pose[:, :3, :3])))
     figures: dict[str, Any] = {"episodes": len(t_err), "frames": int(sum(len(e) for e in t_err))}
     figures.update(percentile_figures("translation_mm", np.concatenate(t_err)))
     figures.update(percentile_figures("rotation_deg", np.concatenate(r_err)))
+    seen, rotation = np.concatenate(tips_seen), np.concatenate(r_err)
+    figures["rotation_deg_median_tips_seen"] = percentile_figures("r", rotation[seen])["r_median"]
+    figures["rotation_deg_median_tip_hidden"] = percentile_figures("r", rotation[~seen])["r_median"]
+    figures["tip_hidden_fraction"] = float(np.mean(~seen)) if seen.size else float("nan")
     figures.update(percentile_figures("width_mm", np.concatenate(w_err)))
     raw_p, filt_p = float(np.nanmean(jitter_raw_p)), float(np.nanmean(jitter_f_p))
     raw_r, filt_r = float(np.nanmean(jitter_raw_r)), float(np.nanmean(jitter_f_r))
@@ -90,6 +112,8 @@ def evaluate_retarget(folders: list[Path], report) -> dict[str, Any]:
         "jitter_reduction": min(raw_p / filt_p, raw_r / filt_r),
         "jitter_reduction_position": raw_p / filt_p, "jitter_reduction_angular": raw_r / filt_r,
         "jitter_position_truth": float(np.nanmean(jitter_true_p)), "jitter_angular_truth": float(np.nanmean(jitter_true_r)),
+        "jitter_error_reduction_position": float(np.nanmean(error_jitter["raw_p"]) / np.nanmean(error_jitter["f_p"])),
+        "jitter_error_reduction_angular": float(np.nanmean(error_jitter["raw_r"]) / np.nanmean(error_jitter["f_r"])),
         "lag_frames": int(np.max(np.abs(lags))) if lags else 0,
         "lag_frames_per_episode": lags,
     })

@@ -35,6 +35,8 @@ class GroundTruth:
     gripper_width: np.ndarray
     phase: np.ndarray
     mask: np.ndarray
+    tip_surface_visible: np.ndarray
+    """(T, 2) bool: the thumb-tip / index-tip surface point is seen in the depth image."""
 
     @property
     def grasp_point(self) -> np.ndarray:
@@ -58,6 +60,7 @@ def load_ground_truth(episode_folder: Path) -> GroundTruth:
         gripper_width=arrays["gripper_width"].astype(np.float64),
         phase=arrays["phase"].astype(np.int8),
         mask=mask,
+        tip_surface_visible=arrays["tip_surface_visible"].astype(bool),
     )
 
 

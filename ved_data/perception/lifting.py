@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -100,10 +100,17 @@ class LiftConfig:
     finger matches the (scaled) MediaPipe bone length within this tolerance: MediaPipe's 3D thumb
     is often centimetres off in depth while the depth sample is right; an occluder in front of the
     tip or background behind it breaks the bone length and is rejected."""
+    continuity_step_m: float = 0.012
+    """Largest depth step between neighbouring samples along a finger's distal segment (DIP to
+    tip in the image) for the tip to count as continuous with its seen DIP joint; an object in
+    front of the tip makes a step of centimetres (see :func:`fingertips_continuous_with_finger`)."""
+    continuity_samples: int = 8
+    """Depth samples along that segment, ends included."""
     occlusion_margin_m: float = 0.025
     """A fingertip sample nearer the camera than the fitted hand's surface by more than this is
     taken to be an occluder in front of the tip (the grasped object, or the hand itself when the
-    thumb is tucked behind the palm) and is never used as the tip, whatever its bone length.
+    thumb is tucked behind the palm) and is not used as the tip - unless it keeps the bone length
+    to a joint of its finger that is seen itself (see :func:`_fingertip_points`).
     Above the fit's own fingertip depth error (seen index-tip samples lay up to ~3 cm in front of
     the model on the synthetic benchmark; occluders 2-8 cm); 20 mm and 35 mm both scored worse."""
     max_behind_model_m: float = 0.1
@@ -399,7 +406,8 @@ def _unit_rays(points: np.ndarray) -> np.ndarray:
 
 
 def _fingertips_kinematically_consistent(measured: np.ndarray, world: np.ndarray, sampled: np.ndarray,
-                                         scale: float, config: LiftConfig) -> np.ndarray:
+                                         scale: float, config: LiftConfig,
+                                         ) -> np.ndarray:
     """``(21,)`` bool, True at fingertips whose measured point keeps the finger's bone length.
 
     The reference is the fingertip's nearest ancestor on the same finger (DIP, else PIP, else
@@ -420,6 +428,44 @@ def _fingertips_kinematically_consistent(measured: np.ndarray, world: np.ndarray
     consistent = np.zeros(NUM_LANDMARKS, dtype=bool)
     consistent[tips] = ok
     return consistent
+
+
+def fingertips_continuous_with_finger(depth_m: np.ndarray, landmarks_px: np.ndarray, measured: np.ndarray,
+                                      joint_seen: np.ndarray, config: LiftConfig) -> np.ndarray:
+    """``(21,)`` bool, True at fingertips whose depth runs on without a step from their finger's
+    seen distal joint (DIP; IP for the thumb) along the segment between their 2-D landmarks.
+
+    Why: a tip sample nearer the camera than the fitted model is usually an occluder, but
+    MediaPipe's 3-D tip can be the one that is off (its index tip lay 25-40 mm *behind* a plainly
+    visible tip in a third of one benchmark episode's frames, which cost 3 degrees of gripper
+    rotation there). The image settles it without the model: on a visible finger the depth along
+    DIP -> tip changes smoothly; an object in front of the tip, even one whose surface happens to
+    sit a bone length from the DIP, shows as a step where the finger disappears behind it.
+    The tip must also be no nearer the camera than its DIP: the question only arises when the
+    model puts the tip far *behind* the sample, i.e. the finger points away from the camera, and
+    an object touching the fingertip (no step: contact) shows up as a tip sample in front of its
+    own DIP. On the benchmark every kept sample of this kind lay 1-6 mm from the true tip, every
+    refused one 25-35 mm. ``measured`` are the ``(21, 3)`` landmark samples (NaN = none);
+    ``joint_seen`` (``(21,)`` bool) marks joints whose own sample is on the hand; a DIP that is
+    not seen gives no evidence (False).
+    """
+    tips = np.asarray(FINGERTIP_IDS)
+    distal = tips - 1
+    steps = np.linspace(0.0, 1.0, max(config.continuity_samples, 2))
+    points = (landmarks_px[distal, None, :] * (1.0 - steps)[None, :, None]
+              + landmarks_px[tips, None, :] * steps[None, :, None])                 # (5, S, 2)
+    depth, _ = sample_landmark_depth(depth_m, points.reshape(-1, 2),
+                                     replace(config, window_radius_px=min(config.window_radius_px, 1)))
+    depth = depth.reshape(len(tips), -1)
+    continuous = np.zeros(NUM_LANDMARKS, dtype=bool)
+    for f in range(len(tips)):                                                       # five fingers
+        profile = depth[f][np.isfinite(depth[f])]
+        if profile.size < 2 or not (np.isfinite(depth[f, 0]) and np.isfinite(depth[f, -1])):
+            continue
+        smooth = np.max(np.abs(np.diff(profile))) <= config.continuity_step_m
+        receding = measured[tips[f], 2] >= measured[distal[f], 2]
+        continuous[tips[f]] = bool(joint_seen[distal[f]] and smooth and receding)
+    return continuous
 
 
 def thumb_sample_on_other_finger(measured: np.ndarray, config: LiftConfig) -> bool:
@@ -444,12 +490,13 @@ def _joints_on_rays(pixels: np.ndarray, joints: np.ndarray, K: Iterable[float]) 
 
 
 def _fingertip_points(pixels: np.ndarray, measured: np.ndarray, predicted: np.ndarray,
-                      agrees: np.ndarray, on_occluder: np.ndarray, K: Iterable[float], config: LiftConfig
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                      agrees: np.ndarray, on_occluder: np.ndarray, on_seen_finger: np.ndarray,
+                      K: Iterable[float], config: LiftConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(F, 3)`` fingertip surface points from ``(F, 2)`` pixels, ``(F, 3)`` samples (NaN = none),
-    ``(F, 3)`` fitted-model surface points, ``(F,)`` bool agreement of sample and model and
-    ``(F,)`` bool samples known to lie on an occluder; also returns which tips kept their sample
-    and which were found occluded, both ``(F,)`` bool.
+    ``(F, 3)`` fitted-model surface points, ``(F,)`` bool agreement of sample and model,
+    ``(F,)`` bool samples known to lie on an occluder and ``(F,)`` bool samples that keep the bone
+    length to a joint of the same finger that is itself seen; also returns which tips kept their
+    sample and which were found occluded, both ``(F,)`` bool.
 
     Why not simply the fit where the sample disagrees: MediaPipe's 3D thumb is centimetres off
     (laterally and in depth) while its 2-D landmark is usually within ~1 cm, and a thumb hidden
@@ -459,12 +506,18 @@ def _fingertip_points(pixels: np.ndarray, measured: np.ndarray, predicted: np.nd
     - the sample is kept unless it is nearer than the model by more than ``occlusion_margin_m``
       or lies on another finger (``on_occluder``: an occluder), or is farther by more than
       ``max_behind_model_m`` without the bone-length agreement (background);
+    - a sample nearer than the model is still kept when it sits a bone length from a *seen* joint
+      of its own finger (``on_seen_finger``; seen = that joint's sample is not itself in front of
+      the model): then the model, not the sample, is off. MediaPipe's 3-D index tip lay 25-40 mm
+      behind a plainly visible tip in a third of one benchmark episode's frames; rejecting those
+      samples cost 3 degrees of gripper rotation there. An object hiding the tip hides the
+      finger's distal joint too (its sample is then in front of the model, so it is no anchor);
     - otherwise the tip is put on the ray through its 2-D landmark at the model's depth, pushed
       behind the occluder (``occluded_tip_gap_m``) when the sample shows one in front.
     """
     depth_gap = measured[:, 2] - predicted[:, 2]
     with np.errstate(invalid="ignore"):
-        occluded = np.isfinite(depth_gap) & ((depth_gap < -config.occlusion_margin_m) | on_occluder)
+        occluded = np.isfinite(depth_gap) & (((depth_gap < -config.occlusion_margin_m) & ~on_seen_finger) | on_occluder)
         trusted = np.isfinite(depth_gap) & ~occluded & ((depth_gap <= config.max_behind_model_m) | agrees)
     points = np.where(trusted[:, None], measured, _on_ray_behind(pixels, predicted, measured, occluded, K, config))
     return points, trusted, occluded
@@ -535,8 +588,12 @@ def lift_landmarks(landmarks_px: np.ndarray, world_landmarks: np.ndarray, depth_
     tips = list(FINGERTIP_IDS)
     on_occluder = np.asarray(tips) == THUMB_TIP
     on_occluder &= thumb_sample_on_other_finger(measured, config)
+    with np.errstate(invalid="ignore"):
+        joint_seen = sampled & (measured[:, 2] - predicted_surface[:, 2] >= -config.occlusion_margin_m)
+    on_seen_finger = fingertips_continuous_with_finger(depth_m, landmarks_px, measured, joint_seen, config)
     landmarks_cam[tips], tip_trusted, _ = _fingertip_points(
-        landmarks_px[tips], measured[tips], predicted_surface[tips], agrees[tips], on_occluder, K, config)
+        landmarks_px[tips], measured[tips], predicted_surface[tips], agrees[tips], on_occluder,
+        on_seen_finger[tips], K, config)
     tip_measured = np.zeros(NUM_LANDMARKS, dtype=bool)
     tip_measured[tips] = tip_trusted
     tip_occluded = np.zeros(NUM_LANDMARKS, dtype=bool)

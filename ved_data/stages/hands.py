@@ -58,7 +58,7 @@ def _jsonable(config: Any) -> dict[str, Any]:
 
 class HandsStage(Stage):
     name = "hands"
-    version = 1
+    version = 2  # 2: a seen fingertip beats a model tip far behind it (lifting._fingertip_points)
     depends_on = ("ingest",)
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
