@@ -109,8 +109,8 @@ class LiftConfig:
     occlusion_margin_m: float = 0.025
     """A fingertip sample nearer the camera than the fitted hand's surface by more than this is
     taken to be an occluder in front of the tip (the grasped object, or the hand itself when the
-    thumb is tucked behind the palm) and is not used as the tip - unless it keeps the bone length
-    to a joint of its finger that is seen itself (see :func:`_fingertip_points`).
+    thumb is tucked behind the palm) and is not used as the tip - unless the depth runs on to it
+    without a step from its finger's seen DIP (see :func:`fingertips_continuous_with_finger`).
     Above the fit's own fingertip depth error (seen index-tip samples lay up to ~3 cm in front of
     the model on the synthetic benchmark; occluders 2-8 cm); 20 mm and 35 mm both scored worse."""
     max_behind_model_m: float = 0.1
@@ -406,8 +406,7 @@ def _unit_rays(points: np.ndarray) -> np.ndarray:
 
 
 def _fingertips_kinematically_consistent(measured: np.ndarray, world: np.ndarray, sampled: np.ndarray,
-                                         scale: float, config: LiftConfig,
-                                         ) -> np.ndarray:
+                                         scale: float, config: LiftConfig) -> np.ndarray:
     """``(21,)`` bool, True at fingertips whose measured point keeps the finger's bone length.
 
     The reference is the fingertip's nearest ancestor on the same finger (DIP, else PIP, else
@@ -494,9 +493,9 @@ def _fingertip_points(pixels: np.ndarray, measured: np.ndarray, predicted: np.nd
                       K: Iterable[float], config: LiftConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(F, 3)`` fingertip surface points from ``(F, 2)`` pixels, ``(F, 3)`` samples (NaN = none),
     ``(F, 3)`` fitted-model surface points, ``(F,)`` bool agreement of sample and model,
-    ``(F,)`` bool samples known to lie on an occluder and ``(F,)`` bool samples that keep the bone
-    length to a joint of the same finger that is itself seen; also returns which tips kept their
-    sample and which were found occluded, both ``(F,)`` bool.
+    ``(F,)`` bool samples known to lie on an occluder and ``(F,)`` bool samples continuous with
+    their finger's seen DIP (:func:`fingertips_continuous_with_finger`); also returns which tips
+    kept their sample and which were found occluded, both ``(F,)`` bool.
 
     Why not simply the fit where the sample disagrees: MediaPipe's 3D thumb is centimetres off
     (laterally and in depth) while its 2-D landmark is usually within ~1 cm, and a thumb hidden
@@ -506,12 +505,9 @@ def _fingertip_points(pixels: np.ndarray, measured: np.ndarray, predicted: np.nd
     - the sample is kept unless it is nearer than the model by more than ``occlusion_margin_m``
       or lies on another finger (``on_occluder``: an occluder), or is farther by more than
       ``max_behind_model_m`` without the bone-length agreement (background);
-    - a sample nearer than the model is still kept when it sits a bone length from a *seen* joint
-      of its own finger (``on_seen_finger``; seen = that joint's sample is not itself in front of
-      the model): then the model, not the sample, is off. MediaPipe's 3-D index tip lay 25-40 mm
-      behind a plainly visible tip in a third of one benchmark episode's frames; rejecting those
-      samples cost 3 degrees of gripper rotation there. An object hiding the tip hides the
-      finger's distal joint too (its sample is then in front of the model, so it is no anchor);
+    - a sample nearer than the model is still kept when it is continuous with its finger's seen
+      DIP (``on_seen_finger``, see :func:`fingertips_continuous_with_finger`): then the model,
+      not the sample, is off;
     - otherwise the tip is put on the ray through its 2-D landmark at the model's depth, pushed
       behind the occluder (``occluded_tip_gap_m``) when the sample shows one in front.
     """
