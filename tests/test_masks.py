@@ -99,9 +99,9 @@ def test_real_sr305_mask_covers_hand_and_forearm_not_body(name, tmp_path):
     assert cv2.imwrite(str(tmp_path / f"{name.replace('/', '_')}_mask.png"), picture)
 
 
-def test_a_wide_open_forearm_cone_would_swallow_the_body():
-    """Frame 30: the arm runs, depth-continuous, straight back into the body; only the forearm
-    cone keeps the fill off it (a cone flaring 2 m per m, with no length limit, does not)."""
+def test_an_arm_trace_that_does_not_stop_at_a_wide_surface_would_swallow_the_body():
+    """Frame 30: the arm runs, depth-continuous, straight back into the body; the trace stops at
+    the slab that fills its whole tube (the body), a trace told never to stop does not."""
     placed = SR305_FRAMES["20210326-230536/30"][0]
     depth = load_sr305("20210326-230536/30")
     pixels, points = hand_placed_landmarks(depth, placed)
@@ -109,7 +109,7 @@ def test_a_wide_open_forearm_cone_would_swallow_the_body():
     body = (depth > hand_z + 0.12)
     bounded, _ = embodiment_mask(depth, pixels, points, SR305_K)
     unbounded, _ = embodiment_mask(depth, pixels, points, SR305_K,
-                                   MaskConfig(forearm_length_m=None, forearm_flare=2.0))
+                                   MaskConfig(arm_max_fill=1.0, arm_radius_m=0.3))
     assert bounded[body].mean() < 0.03
     assert unbounded[body].mean() > 0.2
 
@@ -201,7 +201,7 @@ def test_hand_touching_a_box_on_a_table_does_not_swallow_the_box(box_scene, tmp_
     assert mask[box].mean() < 0.35
     assert not mask[box & (distance_to_hand > 39)].any()
     assert not mask[table & (distance_to_hand > 39)].any()
-    assert mask[table].mean() < 0.02
+    assert mask[table].mean() < 0.035       # the traced forearm's tube takes a fringe of table beside it
 
     unbounded, _ = embodiment_mask(depth, pixels, joints, K,
                                    MaskConfig(finger_bound_m=1.0, palm_bound_m=1.0))

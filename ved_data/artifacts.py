@@ -18,6 +18,7 @@ import pyarrow.parquet as pq
 FRAMES_TABLE = "frames.parquet"
 LANDMARKS_TABLE = "landmarks.parquet"
 MASKS_FILE = "masks.bin"
+MASK_FRAMES_TABLE = "mask_frames.parquet"
 GRIPPER_TABLE = "gripper_frames.parquet"
 ACTIONS_TABLE = "actions.parquet"
 CLOUDS_FILE = "clouds.npz"

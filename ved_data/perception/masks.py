@@ -1,24 +1,36 @@
 """Embodiment masks: the pixels of the human hand and forearm, to be removed from the point cloud.
 
 Why: embodiment canonicalization deletes the hand's own points before the canonical gripper is
-drawn in; points left on the hand teach the policy human morphology, points taken off a grasped
-object delete task geometry. The paper used SAM2; with no such weights here the default is a
-depth method that needs only the landmarks we already have:
+drawn in; points left on the arm teach the policy human morphology, points taken off a grasped
+object delete task geometry (the worse failure). The paper used SAM2; with no such weights here
+the default is a depth-and-colour method that needs only the landmarks we already have. On real
+sensor captures the earlier, purely geometric version missed forearms (a cone along the hand's
+axis does not follow a flexed wrist) and cut into held objects (a 2 cm bound around the finger
+bones reaches the object's face); each step below answers one of those failures:
 
-1. **Where the hand may be (3D bound).** A pixel is *allowed* when its back-projected point lies
-   within ``finger_bound_m`` of a finger bone or ``palm_bound_m`` of a palm bone of the 3D hand
-   skeleton, or inside a forearm cone that starts at the wrist and runs away from the fingers
-   (wrist minus middle-MCP direction) for ``forearm_length_m`` (``None``: to the image border).
-   A grasped object touches the fingers but lies *ahead* of them, so the bound stops the fill
-   from swallowing it (or the table under it).
-2. **What is connected to it (depth continuity).** ``cv2.floodFill`` on the float depth image,
+1. **Bridge depth holes** (:func:`~ved_data.perception.depth_holes.bridge_depth_holes`): invalid
+   pixels within ``hole_bridge_px`` of a measurement take its depth, so the fill crosses the
+   invalid bands real sensors leave on the wrist and the arm's silhouette.
+2. **What is connected to the hand (depth continuity).** ``cv2.floodFill`` on the (bridged) depth,
    4-connected, neighbour steps below ``depth_step_m``, from seeds at the landmark pixels whose
-   depth agrees with the 3D landmark, never entering disallowed pixels. A body or wall behind
-   the hand is separated by its depth jump, not by the bound. (A first, unbounded fill finds the
-   pixels reachable at all, so the 3D bound is only evaluated on those.)
-3. **Margin.** The region is dilated with a ``dilation_px`` x ``dilation_px`` square kernel
-   (:data:`MASK_DILATION_PX` = 10, the paper's "kernel size of 10"), which also covers the
-   flying pixels and holes on the silhouette.
+   depth agrees with the 3D landmark. A body or wall behind the hand is separated by its depth
+   jump.
+3. **The hand: near the skeleton, and skin.** A connected pixel belongs to the hand when its
+   point lies within ``finger_bound_m`` / ``palm_bound_m`` of a bone of the 3D skeleton *and*
+   either its chroma fits the skin sampled this frame on the bones themselves
+   (:mod:`~ved_data.perception.skin_model`) or it lies inside the finger itself (joint radius +
+   ``surface_margin_m``). A held object touches the fingers but is not skin: the mask stops at
+   the hand's surface. (Depth-only input keeps every bounded pixel: nothing else tells a
+   fingertip from the object it presses on.)
+4. **The arm: traced, not assumed** (:func:`~ved_data.perception.arm_tracing.trace_arm`): from the
+   wrist, slab by slab along a slowly turning axis through the connected region, to the image
+   border or the body; the grasp zone is never part of it.
+5. **Silhouette.** Invalid or mixed ("flying") depth pixels within ``silhouette_band_px`` of the
+   arm join the mask: they carry the arm's colour and would put arm-coloured points anywhere
+   between the arm and the background.
+6. **Margin.** The region is dilated with a ``dilation_px`` square kernel (:data:`MASK_DILATION_PX`
+   = 10, the paper's "kernel size of 10"), except into pixels of the grasp zone (within
+   ``grasp_zone_m`` of the thumb-index midpoint) whose colour is not skin: the held object.
 
 When the 3D landmarks are missing but 2D ones exist, the mask falls back to the dilated convex
 hull of the 2D landmarks (``MaskInfo.method == 'landmark_hull'``; no forearm).
@@ -26,7 +38,7 @@ hull of the 2D landmarks (``MaskInfo.method == 'landmark_hull'``; no forearm).
 Storage (:func:`encode_masks` / :func:`decode_masks`): a ``(T, H, W)`` bool stack is bit-packed
 row-major with ``np.packbits`` and compressed with ``zlib`` (level 6) behind a 16-byte header
 (magic ``VEDM``, format version, T, H, W as little-endian uint32). Masks are large uniform
-regions, so this is typically 100-400x smaller than the raw bools and needs no image codec.
+regions, so this needs no image codec.
 """
 
 from __future__ import annotations
@@ -41,8 +53,11 @@ import cv2
 import numpy as np
 
 from ved_data.errors import VedError
+from ved_data.perception.arm_tracing import ArmTraceConfig, trace_arm
+from ved_data.perception.depth_holes import bridge_depth_holes
 from ved_data.perception.landmarks import NUM_LANDMARKS
-from ved_data.perception.lifting import check_intrinsics
+from ved_data.perception.lifting import HAND_JOINT_RADIUS_M, check_intrinsics
+from ved_data.perception.skin_model import fit_skin_model, skin_compatible, to_ycrcb
 
 logger = logging.getLogger(__name__)
 
@@ -56,6 +71,10 @@ PALM_CROSS_BONES = ((5, 9), (9, 13), (13, 17), (1, 5))
 PALM_CHILDREN = frozenset({1, 2, 5, 9, 13, 17})
 MIDDLE_MCP = 9
 WRIST = 0
+THUMB_TIP = 4
+INDEX_TIP = 8
+#: Kernel (pixels) of the closing that fills colour-test holes inside the traced arm.
+ARM_CLOSING_PX = 15
 _ENCODING_MAGIC = b"VEDM"
 _ENCODING_VERSION = 1
 _HEADER = struct.Struct("<4sIIII")
@@ -73,12 +92,27 @@ class MaskConfig:
     """Largest distance of a hand point from a finger bone (finger radius + landmark error)."""
     palm_bound_m: float = 0.03
     """Largest distance of a hand point from a palm bone."""
-    forearm_radius_m: float = 0.05
-    """Forearm cone radius at the wrist."""
-    forearm_flare: float = 0.35
-    """Growth of the cone radius per metre along the forearm (absorbs wrist flexion)."""
-    forearm_length_m: float | None = None
-    """How far the cone runs from the wrist; ``None`` follows it to the image border."""
+    surface_margin_m: float = 0.004
+    """A point within a joint's radius plus this of a bone is inside the finger whatever its colour."""
+    grasp_zone_m: float = 0.06
+    """Radius around the thumb-index midpoint where a held object may touch the hand; the arm
+    never enters it and non-skin pixels there are never added by the dilation."""
+    skin_max_distance: float = 3.0
+    """Chroma distance (Mahalanobis, in sample standard deviations) within which a pixel is skin."""
+    hole_bridge_px: int = 12
+    """Invalid depth pixels this close to a measurement take its depth, so the fill crosses them."""
+    silhouette_band_px: int = 12
+    """Invalid or mixed-depth pixels this close to the traced arm belong to the mask."""
+    arm_radius_m: float = 0.045
+    """Largest distance of an arm point from the traced axis at the wrist (it grows 10 cm per metre)."""
+    arm_max_fill: float = 0.85
+    """The trace ends at a slab filled out to this fraction of the radius: a wide surface, not an arm."""
+    arm_max_length_m: float = 0.9
+    """Longest traced arm (wrist to shoulder)."""
+    arm_max_turn_deg: float = 30.0
+    """Largest turn of the traced axis per 4 cm step."""
+    trace_arm: bool = True
+    """Follow the forearm from the wrist; False masks the hand alone."""
     seed_tolerance_m: float = 0.04
     """A landmark pixel seeds the fill only if its depth is within this of the 3D landmark's z."""
     seed_search_radius_px: int = 2
@@ -89,6 +123,14 @@ class MaskConfig:
         if self.dilation_px < 0 or self.depth_step_m <= 0:
             raise VedError(f"MaskConfig: dilation_px >= 0 and depth_step_m > 0 needed, got "
                            f"{self.dilation_px}, {self.depth_step_m}")
+        if self.hole_bridge_px < 0 or self.silhouette_band_px < 0:
+            raise VedError(f"MaskConfig: hole_bridge_px and silhouette_band_px must be >= 0, got "
+                           f"{self.hole_bridge_px}, {self.silhouette_band_px}")
+
+    @property
+    def arm(self) -> ArmTraceConfig:
+        return ArmTraceConfig(radius_m=self.arm_radius_m, max_length_m=self.arm_max_length_m,
+                              max_turn_deg=self.arm_max_turn_deg, max_fill=self.arm_max_fill)
 
 
 @dataclass
@@ -103,6 +145,10 @@ class MaskInfo:
     """Pixels in the final (dilated) mask."""
     forearm_axis_cam: np.ndarray | None
     """``(3,)`` unit direction from the wrist along the forearm, or None."""
+    arm_px: int = 0
+    """Pixels of the traced arm (before dilation)."""
+    skin_samples: int = 0
+    """Pixels the frame's skin colour model was learned from (0: no colour model)."""
 
 
 def _check_inputs(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam: np.ndarray
@@ -119,17 +165,19 @@ def _check_inputs(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam: 
 
 
 def skeleton_segments(landmarks_cam: np.ndarray, finger_bound_m: float, palm_bound_m: float
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Bones of the 3D hand skeleton with their distance bounds.
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Bones of the 3D hand skeleton with their distance bounds and radii.
 
     A landmark whose parent is missing is joined to its nearest present ancestor; a present
     landmark with no present ancestor becomes a zero-length bone (a sphere).
 
     Returns:
-        starts ``(B, 3)``, ends ``(B, 3)`` and bounds ``(B,)`` (metres).
+        starts ``(B, 3)``, ends ``(B, 3)``, bounds ``(B,)`` (how far the hand may reach from each
+        bone) and radii ``(B,)`` (the bone's own skin radius, :data:`HAND_JOINT_RADIUS_M` of its
+        distal joint), all in metres, and ``(B,)`` bool: the bone is a finger's (not the palm's).
     """
     present = np.all(np.isfinite(landmarks_cam), axis=1)
-    starts, ends, bounds = [], [], []
+    starts, ends, bounds, radii, fingers = [], [], [], [], []
     for child in range(NUM_LANDMARKS):           # 21 fixed landmarks: a loop over the model, not data
         if not present[child]:
             continue
@@ -139,14 +187,17 @@ def skeleton_segments(landmarks_cam: np.ndarray, finger_bound_m: float, palm_bou
         starts.append(landmarks_cam[parent] if parent >= 0 else landmarks_cam[child])
         ends.append(landmarks_cam[child])
         bounds.append(palm_bound_m if child in PALM_CHILDREN or child == WRIST else finger_bound_m)
+        radii.append(HAND_JOINT_RADIUS_M[child])
+        fingers.append(child not in PALM_CHILDREN and child != WRIST)
     for a, b in PALM_CROSS_BONES:
         if present[a] and present[b]:
             starts.append(landmarks_cam[a])
             ends.append(landmarks_cam[b])
             bounds.append(palm_bound_m)
-    if not starts:
-        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
-    return np.asarray(starts), np.asarray(ends), np.asarray(bounds)
+            radii.append(HAND_JOINT_RADIUS_M[b])
+            fingers.append(False)
+    return (np.asarray(starts).reshape(-1, 3), np.asarray(ends).reshape(-1, 3), np.asarray(bounds, dtype=float),
+            np.asarray(radii, dtype=float), np.asarray(fingers, dtype=bool))
 
 
 def points_near_segments(points: np.ndarray, starts: np.ndarray, ends: np.ndarray,
@@ -182,41 +233,45 @@ def forearm_axis(landmarks_cam: np.ndarray) -> np.ndarray | None:
     return direction / norm if norm > 1e-6 else None
 
 
-def points_in_forearm_cone(points: np.ndarray, wrist: np.ndarray, axis: np.ndarray,
-                           config: MaskConfig) -> np.ndarray:
-    """``(N,)`` bool: inside the cone from ``wrist`` along ``axis`` (radius grows with ``forearm_flare``)."""
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise VedError(f"points must be (N, 3), got {points.shape}")
-    rel = points - wrist
-    along = rel @ axis
-    radial = np.linalg.norm(rel - along[:, None] * axis[None], axis=1)
-    inside = (along >= 0.0) & (radial <= config.forearm_radius_m + config.forearm_flare * along)
-    if config.forearm_length_m is not None:
-        inside &= along <= config.forearm_length_m
-    return inside
-
-
-def _allowed_pixels(depth: np.ndarray, valid: np.ndarray, landmarks_cam: np.ndarray, K: np.ndarray,
-                    config: MaskConfig) -> tuple[np.ndarray, np.ndarray | None]:
-    """``(H, W)`` bool map of pixels whose 3D point lies inside the hand/forearm bound."""
-    rows, cols = np.nonzero(valid)
-    z = depth[rows, cols].astype(np.float64)
+def _deproject(rows: np.ndarray, cols: np.ndarray, z: np.ndarray, K: np.ndarray) -> np.ndarray:
     fx, fy, cx, cy = K
-    points = np.stack([(cols - cx) / fx * z, (rows - cy) / fy * z, z], axis=1)
-    starts, ends, bounds = skeleton_segments(landmarks_cam, config.finger_bound_m, config.palm_bound_m)
-    allowed = np.zeros(points.shape[0], dtype=bool)
-    if starts.shape[0]:
-        reach = bounds.max()
-        low = np.minimum(starts, ends).min(axis=0) - reach
-        high = np.maximum(starts, ends).max(axis=0) + reach
-        in_box = np.all((points >= low) & (points <= high), axis=1)
-        allowed[in_box] = points_near_segments(points[in_box], starts, ends, bounds)
-    axis = forearm_axis(landmarks_cam)
-    if axis is not None:
-        allowed |= points_in_forearm_cone(points, landmarks_cam[WRIST], axis, config)
-    allowed_map = np.zeros(depth.shape, dtype=bool)
-    allowed_map[rows, cols] = allowed
-    return allowed_map, axis
+    return np.stack([(cols - cx) / fx * z, (rows - cy) / fy * z, z], axis=1)
+
+
+def _near_skeleton(points: np.ndarray, starts: np.ndarray, ends: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """:func:`points_near_segments` after a cheap bounding-box cut (most points are far from the hand)."""
+    near = np.zeros(points.shape[0], dtype=bool)
+    if starts.shape[0] == 0:
+        return near
+    reach = bounds.max()
+    low = np.minimum(starts, ends).min(axis=0) - reach
+    high = np.maximum(starts, ends).max(axis=0) + reach
+    in_box = np.all((points >= low) & (points <= high), axis=1)
+    near[in_box] = points_near_segments(points[in_box], starts, ends, bounds)
+    return near
+
+
+def grasp_point(landmarks_cam: np.ndarray) -> np.ndarray | None:
+    """``(3,)`` midpoint of the thumb and index tips (where a held object is), or None."""
+    tips = landmarks_cam[[THUMB_TIP, INDEX_TIP]]
+    return tips.mean(axis=0) if np.all(np.isfinite(tips)) else None
+
+
+def _in_grasp_zone(points: np.ndarray, landmarks_cam: np.ndarray, radius_m: float) -> np.ndarray:
+    centre = grasp_point(landmarks_cam)
+    if centre is None:
+        return np.zeros(points.shape[0], dtype=bool)
+    return np.sum((points - centre) ** 2, axis=1) <= radius_m ** 2
+
+
+def _mixed_depth_pixels(depth: np.ndarray, step_m: float, size: int = 5) -> np.ndarray:
+    """``(H, W)`` bool: "flying" pixels, whose depth lies strictly between the near and the far
+    surface of their ``size`` window (a depth camera's mixed returns on a silhouette). The far
+    surface's own pixels next to an edge are not mixed."""
+    kernel = np.ones((size, size), dtype=np.uint8)
+    high = cv2.dilate(depth, kernel)
+    low = cv2.erode(np.where(depth > 0, depth, np.float32(np.inf)).astype(np.float32), kernel)
+    return (depth > 0) & (depth > low + step_m) & (depth < high - step_m)
 
 
 def _seed_pixels(depth: np.ndarray, allowed: np.ndarray, landmarks_px: np.ndarray,
@@ -254,6 +309,11 @@ def _flood(depth: np.ndarray, passable: np.ndarray, seeds: np.ndarray, step_m: f
     return fill_mask[1:-1, 1:-1] == 255
 
 
+def _close(mask: np.ndarray, size: int) -> np.ndarray:
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+    return cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, kernel).astype(bool)
+
+
 def _dilate(mask: np.ndarray, size: int) -> np.ndarray:
     if size <= 1:
         return mask
@@ -275,7 +335,7 @@ def _landmark_hull_mask(shape: tuple[int, int], landmarks_px: np.ndarray, config
 def embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam: np.ndarray,
                     K: Iterable[float], config: MaskConfig | None = None,
                     color: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
-    """Mask of the hand and forearm in one frame.
+    """Mask of the hand and arm in one frame (the steps are in the module docstring).
 
     Args:
         depth_m: ``(H, W)`` float depth in metres (0 = hole), registered to the landmarks' image.
@@ -283,7 +343,7 @@ def embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam
         landmarks_cam: ``(21, 3)`` camera-frame 3D landmarks (e.g. ``LiftResult.landmarks_cam``).
         K: intrinsics ``(fx, fy, cx, cy)``.
         config: bounds, continuity and dilation settings.
-        color: ``(H, W, 3)`` RGB, accepted for colour-aware backends; the depth method ignores it.
+        color: ``(H, W, 3)`` uint8 RGB of the same frame; without it the mask is geometric only.
 
     Returns:
         ``(H, W)`` bool mask and a :class:`MaskInfo`.
@@ -300,25 +360,95 @@ def embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam
             return mask, MaskInfo("landmark_hull", 0, 0, int(mask.sum()), None)
         return np.zeros(depth.shape, dtype=bool), MaskInfo("empty", 0, 0, 0, None)
 
-    valid = (depth > config.min_depth_m) & (depth < config.max_depth_m)
-    # Pass 1, unbounded: which pixels are depth-connected to any seed at all. Only those can be
-    # reached, so the (costlier) 3D bound is evaluated on them alone.
-    coarse_seeds = _seed_pixels(depth, valid, landmarks_px, landmarks_cam, config)
-    if coarse_seeds.shape[0] == 0:
-        mask = _landmark_hull_mask(depth.shape, landmarks_px, config)
-        logger.debug("mask: no landmark pixel had consistent depth; falling back to the landmark hull")
-        return mask, MaskInfo("landmark_hull", 0, 0, int(mask.sum()), forearm_axis(landmarks_cam))
-    reachable = _flood(depth, valid, coarse_seeds, config.depth_step_m)
-    # Pass 2, bounded: the same fill, barred from pixels outside the hand/forearm bound.
-    allowed, axis = _allowed_pixels(depth, reachable, landmarks_cam, k, config)
-    seeds = _seed_pixels(depth, allowed, landmarks_px, landmarks_cam, config)
+    raw_valid = (depth > config.min_depth_m) & (depth < config.max_depth_m)
+    filled, _ = bridge_depth_holes(np.where(raw_valid, depth, 0.0), config.hole_bridge_px, config.min_depth_m)
+    valid = filled > config.min_depth_m
+    seeds = _seed_pixels(filled, valid, landmarks_px, landmarks_cam, config)
+    axis = forearm_axis(landmarks_cam)
     if seeds.shape[0] == 0:
         mask = _landmark_hull_mask(depth.shape, landmarks_px, config)
+        logger.debug("mask: no landmark pixel had consistent depth; falling back to the landmark hull")
         return mask, MaskInfo("landmark_hull", 0, 0, int(mask.sum()), axis)
-    region = _flood(depth, allowed, seeds, config.depth_step_m)
+
+    # Everything depth-connected to the hand; only those pixels can be hand or arm.
+    reachable = _flood(filled, valid, seeds, config.depth_step_m)
+    rows, cols = np.nonzero(reachable)
+    points = _deproject(rows, cols, filled[rows, cols].astype(np.float64), k)
+    starts, ends, bounds, radii, finger_bones = skeleton_segments(landmarks_cam, config.finger_bound_m,
+                                                                  config.palm_bound_m)
+    near_hand = _near_skeleton(points, starts, ends, bounds)
+    near_fingers = _near_skeleton(points, starts[finger_bones], ends[finger_bones], bounds[finger_bones])
+    inside_finger = _near_skeleton(points, starts, ends, radii + config.surface_margin_m)
+    grasp_zone = _in_grasp_zone(points, landmarks_cam, config.grasp_zone_m)
+
+    ycrcb = to_ycrcb(np.asarray(color)) if color is not None else None
+    skin_model = None
+    if ycrcb is not None:
+        skin_model = fit_skin_model(ycrcb[rows[inside_finger & ~grasp_zone], cols[inside_finger & ~grasp_zone]])
+    if skin_model is not None:
+        skin = skin_compatible(ycrcb[rows, cols], skin_model, config.skin_max_distance)
+        hand = near_hand & (skin | inside_finger)
+    else:
+        hand = near_hand           # depth-only input: nothing tells a fingertip from what it touches
+
+    arm = np.zeros_like(hand)
+    if config.trace_arm and axis is not None:
+        # Near the fingers only the hand rule decides (an object there is not arm); a sleeve at the
+        # wrist is arm even though it is not skin.
+        traced, core = trace_arm(points, landmarks_cam[WRIST], axis, config.arm)
+        arm = traced & ~grasp_zone & ~near_fingers
+        if ycrcb is not None:
+            # The arm may wear a sleeve: its colour is sampled on the tube's core, and a tube pixel
+            # must fit the skin or that sample (the table beside a resting arm fits neither).
+            arm_model = fit_skin_model(ycrcb[rows[core & arm], cols[core & arm]])
+            arm_colour = ycrcb[rows, cols]
+            arm &= (skin_compatible(arm_colour, skin_model, config.skin_max_distance) if skin_model else True) | \
+                (skin_compatible(arm_colour, arm_model, config.skin_max_distance) if arm_model else False)
+    allowed = np.zeros(depth.shape, dtype=bool)
+    allowed[rows[hand | arm], cols[hand | arm]] = True
+    if config.trace_arm and axis is not None and arm.any():
+        # Shadowed or specular patches inside the arm fail the colour test; close them within the tube.
+        tube = np.zeros(depth.shape, dtype=bool)
+        tube[rows[traced & ~grasp_zone & ~near_fingers], cols[traced & ~grasp_zone & ~near_fingers]] = True
+        arm_only = np.zeros(depth.shape, dtype=bool)
+        arm_only[rows[arm], cols[arm]] = True
+        allowed |= _close(arm_only, ARM_CLOSING_PX) & tube
+    region_seeds = _seed_pixels(filled, allowed, landmarks_px, landmarks_cam, config)
+    if region_seeds.shape[0] == 0:
+        mask = _landmark_hull_mask(depth.shape, landmarks_px, config)
+        return mask, MaskInfo("landmark_hull", 0, 0, int(mask.sum()), axis)
+    region = _flood(filled, allowed, region_seeds, config.depth_step_m)
+    arm_map = np.zeros(depth.shape, dtype=bool)
+    arm_map[rows[arm], cols[arm]] = True
+    arm_map &= region
+    if arm_map.any() and config.silhouette_band_px > 0:
+        band = _dilate(arm_map, 2 * config.silhouette_band_px + 1) & ~region
+        unreliable = ~raw_valid | _mixed_depth_pixels(np.where(raw_valid, depth, 0.0).astype(np.float32),
+                                                      config.depth_step_m)
+        region |= band & unreliable
     mask = _dilate(region, config.dilation_px)
-    info = MaskInfo("depth_region", int(seeds.shape[0]), int(region.sum()), int(mask.sum()), axis)
+    if skin_model is not None:
+        mask &= ~_object_pixels_in_margin(mask & ~region, filled, ycrcb, skin_model, landmarks_cam, k, config)
+    info = MaskInfo("depth_region", int(region_seeds.shape[0]), int(region.sum()), int(mask.sum()), axis,
+                    arm_px=int(arm_map.sum()), skin_samples=skin_model.num_samples if skin_model else 0)
     return mask, info
+
+
+def _object_pixels_in_margin(margin: np.ndarray, depth: np.ndarray, ycrcb: np.ndarray | None,
+                             skin_model, landmarks_cam: np.ndarray, K: np.ndarray,
+                             config: MaskConfig) -> np.ndarray:
+    """``(H, W)`` bool: dilation-margin pixels in the grasp zone that are not skin (the held object)."""
+    rows, cols = np.nonzero(margin)
+    out = np.zeros(margin.shape, dtype=bool)
+    if rows.size == 0:
+        return out
+    z = depth[rows, cols].astype(np.float64)
+    measured = z > config.min_depth_m
+    zone = measured & _in_grasp_zone(_deproject(rows, cols, z, K), landmarks_cam, config.grasp_zone_m)
+    if skin_model is not None and ycrcb is not None:
+        zone &= ~skin_compatible(ycrcb[rows, cols], skin_model, config.skin_max_distance)
+    out[rows[zone], cols[zone]] = True
+    return out
 
 
 # --------------------------------------------------------------------------- storage

@@ -18,8 +18,9 @@ from typing import Any
 import numpy as np
 
 from ved_data import artifacts
-from ved_data.capture import CaptureMeta, read_depth_raw
+from ved_data.capture import CaptureMeta, read_color, read_depth_raw
 from ved_data.perception.backends import get_mask_backend
+from ved_data.perception.mask_consistency import check_mask_consistency, fill_from_neighbours
 from ved_data.perception.masks import MaskConfig
 from ved_data.recipe import Recipe
 from ved_data.stages.base import RunOptions, Stage, StageContext
@@ -34,19 +35,7 @@ def borrow_neighbour_masks(masks: np.ndarray, measured: np.ndarray, max_frames: 
 
     masks: (T, H, W) bool; measured: (T,) bool.
     """
-    t = len(measured)
-    index = np.arange(t)
-    prev = np.where(measured, index, -1)
-    prev = np.maximum.accumulate(prev)
-    nxt = np.where(measured, index, t)
-    nxt = np.minimum.accumulate(nxt[::-1])[::-1]
-    filled = np.zeros(t, dtype=bool)
-    for row in np.flatnonzero(~measured):
-        sources = [s for s in (prev[row], nxt[row]) if 0 <= s < t and abs(s - row) <= max_frames]
-        if sources:
-            masks[row] = np.logical_or.reduce([masks[s] for s in sources])
-            filled[row] = True
-    return filled
+    return fill_from_neighbours(masks, measured, ~measured, max_frames)
 
 
 DEFAULT_MASK_BACKEND = "depth_region"
@@ -68,7 +57,7 @@ def make_mask_backend(recipe: Recipe, episode: str):
 
 class MasksStage(Stage):
     name = "masks"
-    version = 2
+    version = 3
     depends_on = ("ingest", "hands")
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
@@ -92,13 +81,29 @@ class MasksStage(Stage):
             if needs_landmarks and not has_landmarks[row]:
                 continue
             depth = read_depth_raw(Path(path), int(index)).astype(np.float32) * np.float32(meta.depth_scale)
-            masks[row], info = backend.mask(int(index), depth, hands["landmarks_px"][row], hands["landmarks_cam"][row], K)
+            color = read_color(Path(frames["color_path"][row]), int(index))
+            masks[row], info = backend.mask(int(index), depth, hands["landmarks_px"][row], hands["landmarks_cam"][row], K,
+                                            color=color)
             methods[info.method] += 1
         measured = has_landmarks if needs_landmarks else np.ones_like(has_landmarks)
+        consistency = check_mask_consistency(masks, measured)
         borrowed = borrow_neighbour_masks(masks, measured, MAX_BORROW_FRAMES)
         methods["borrowed_from_neighbours"] = int(borrowed.sum())
         methods["empty"] = int((~measured & ~borrowed).sum())
+        methods["untrusted"] = int((measured & ~consistency.trusted).sum())
+        methods["repaired_from_neighbours"] = int(consistency.repaired.sum())
         artifacts.write_masks(ctx.output / artifacts.MASKS_FILE, masks)
+        artifacts.write_table(ctx.output / artifacts.MASK_FRAMES_TABLE, {
+            "frame_index": np.asarray(frames["frame_index"], dtype=np.int64),
+            # Only a measured mask that agrees with its neighbours may lend its unmasked pixels to
+            # the background; repaired and borrowed masks cover the arm but are not evidence.
+            "mask_trusted": consistency.trusted & measured,
+            "mask_repaired": consistency.repaired,
+            "mask_borrowed": borrowed,
+            "mask_px": masks.reshape(len(masks), -1).sum(axis=1).astype(np.int64),
+            "area_change": consistency.area_change,
+            "overlap": consistency.overlap,
+        })
         for method, count in methods.items():
             ctx.count(f"mask_{method}", count)
         ctx.count("mask_px_mean", int(masks.sum() / max(1, int(masks.any(axis=(1, 2)).sum()))))

@@ -1,0 +1,154 @@
+"""Follow the forearm (and upper arm) from the wrist through the depth-connected region.
+
+Why: the hand's own landmarks say little about where the forearm goes. A cone along the hand's
+axis (wrist minus middle knuckle) misses the arm whenever the wrist is flexed or turned — on a
+real D400 sequence it masked a quarter of the forearm's pixels. The arm is, however, a tube of
+nearly constant radius that bends slowly, so it can be *traced*: starting at the wrist, take the
+points of the depth-connected region in a short slab ahead, within the arm's radius of the
+current axis, move the axis to their centroid and turn it toward them (by a bounded angle), and
+repeat until the slab is empty (the arm left the image, or ended at the body).
+
+Everything is vectorized over the region's points; the loop runs over slabs (a few dozen at most).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+import logging
+
+from ved_data.errors import VedError
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ArmTraceConfig:
+    """Geometry of the traced arm (metres, degrees)."""
+
+    radius_m: float = 0.045
+    """Largest distance of an arm point from the traced axis (forearm radius ~3-4 cm + axis error)."""
+    radius_growth: float = 0.1
+    """Growth of that radius per metre along the arm (the upper arm is thicker than the wrist)."""
+    slab_m: float = 0.04
+    """Length of one tracing step along the axis."""
+    start_behind_m: float = 0.01
+    """The first slab starts this far in front of the wrist (the wrist crease belongs to both)."""
+    max_length_m: float = 0.9
+    """Longest traced arm (hand to shoulder); stops a trace that wandered into the scene."""
+    max_turn_deg: float = 30.0
+    """Largest change of the axis direction per slab (an elbow bends over several slabs)."""
+    min_slab_points: int = 30
+    """A slab with fewer points ends the trace (noise, a few flying pixels)."""
+    start_ring_m: tuple[float, float] = (0.03, 0.10)
+    """The arm's first direction is measured on the connected points this far from the wrist."""
+    max_start_angle_deg: float = 80.0
+    """...that lie within this angle of the hand's own axis (wrist minus middle knuckle)."""
+    core_fraction: float = 0.5
+    """Points within this fraction of the radius from the axis form the arm's core (its colour sample)."""
+    max_fill: float = 0.85
+    """A slab whose points reach out to this fraction of the radius (90th percentile) has left
+    the arm for a wide surface (the torso, a table): the trace ends there. On real SR305 frames
+    arm slabs reached 0.45-0.85 of it, the slab that entered the body 0.93."""
+    fill_check_after_m: float = 0.1
+    """...but only this far from the wrist: the first slabs hold the wrist and the heel of the hand."""
+
+    def __post_init__(self) -> None:
+        if self.radius_m <= 0 or self.slab_m <= 0 or self.max_length_m <= 0:
+            raise VedError(f"ArmTraceConfig: radius, slab and length must be > 0, got {self}")
+
+
+def _rotate_toward(current: np.ndarray, target: np.ndarray, max_turn_rad: float) -> np.ndarray:
+    """Unit vector from ``current`` toward ``target`` turned by at most ``max_turn_rad``."""
+    target = target / max(np.linalg.norm(target), 1e-12)
+    cos_angle = float(np.clip(current @ target, -1.0, 1.0))
+    angle = np.arccos(cos_angle)
+    if angle <= max_turn_rad:
+        return target
+    orthogonal = target - cos_angle * current
+    norm = np.linalg.norm(orthogonal)
+    if norm < 1e-9:
+        return current
+    orthogonal /= norm
+    return np.cos(max_turn_rad) * current + np.sin(max_turn_rad) * orthogonal
+
+
+def initial_direction(points: np.ndarray, wrist: np.ndarray, hand_axis: np.ndarray,
+                      config: ArmTraceConfig) -> np.ndarray:
+    """Where the arm leaves the wrist, measured on the points around it.
+
+    The hand's axis (wrist minus middle knuckle) is a poor guide once the wrist flexes, and its
+    depth component is the least certain; the connected points 3-10 cm from the wrist within
+    80 degrees of it are the forearm's first few centimetres (the table and the held object are
+    either not that close in 3D or lie ahead of the hand). Falls back to the hand's axis."""
+    rel = points - wrist
+    distance = np.linalg.norm(rel, axis=1)
+    low, high = config.start_ring_m
+    in_ring = (distance >= low) & (distance <= high)
+    cos_limit = np.cos(np.deg2rad(config.max_start_angle_deg))
+    ahead = in_ring & (rel @ hand_axis >= cos_limit * distance)
+    if ahead.sum() < config.min_slab_points:
+        return hand_axis
+    direction = rel[ahead].mean(axis=0)
+    norm = np.linalg.norm(direction)
+    return direction / norm if norm > 1e-9 else hand_axis
+
+
+def trace_arm(points: np.ndarray, wrist: np.ndarray, axis: np.ndarray,
+              config: ArmTraceConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Which of ``points`` belong to the arm that leaves the hand at ``wrist`` along ``axis``.
+
+    Args:
+        points: ``(N, 3)`` camera-frame points of the region depth-connected to the hand.
+        wrist: ``(3,)`` wrist position.
+        axis: ``(3,)`` initial direction from the wrist up the forearm (need not be unit).
+        config: tube geometry.
+
+    Returns:
+        ``(N,)`` bool, True for points inside the traced tube, and ``(N,)`` bool for its core
+        (within ``core_fraction`` of the radius from the axis: the arm beyond doubt).
+    """
+    config = config or ArmTraceConfig()
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise VedError(f"trace_arm: points must be (N, 3), got {points.shape}")
+    direction = np.asarray(axis, dtype=np.float64)
+    norm = np.linalg.norm(direction)
+    if norm < 1e-9 or not np.all(np.isfinite(wrist)):
+        return np.zeros(points.shape[0], dtype=bool), np.zeros(points.shape[0], dtype=bool)
+    direction = initial_direction(points, np.asarray(wrist, dtype=np.float64), direction / norm, config)
+    centre = np.asarray(wrist, dtype=np.float64) - config.start_behind_m * direction
+    arm = np.zeros(points.shape[0], dtype=bool)
+    core = np.zeros(points.shape[0], dtype=bool)
+    travelled = 0.0
+    max_turn = np.deg2rad(config.max_turn_deg)
+    while travelled < config.max_length_m:
+        rel = points - centre
+        along = rel @ direction
+        lateral = np.linalg.norm(rel - along[:, None] * direction, axis=1)
+        radius = config.radius_m + config.radius_growth * travelled
+        in_slab = (along >= 0.0) & (along <= config.slab_m) & (lateral <= radius)
+        count = int(in_slab.sum())
+        if count < config.min_slab_points:
+            break
+        fill = float(np.percentile(lateral[in_slab], 90)) / radius
+        logger.debug("arm slab at %.2f m: %d points, filled to %.2f of the radius", travelled, count, fill)
+        if fill > config.max_fill and travelled >= config.fill_check_after_m:
+            break
+        arm |= in_slab
+        core |= in_slab & (lateral <= config.core_fraction * radius)
+        # The slab's far half says where the arm goes next; the near half is shared with the last slab.
+        far = in_slab & (along >= 0.5 * config.slab_m)
+        target = points[far].mean(axis=0) if far.sum() >= config.min_slab_points // 2 else points[in_slab].mean(axis=0)
+        direction = _rotate_toward(direction, target - centre, max_turn)
+        # Next slab starts half a slab on, re-centred on the arm (the centroid lies on its visible skin).
+        new_centre = target - 0.25 * config.slab_m * direction
+        advance = float((new_centre - centre) @ direction)
+        if advance < 0.25 * config.slab_m:
+            new_centre = new_centre + (0.25 * config.slab_m - advance) * direction
+            advance = 0.25 * config.slab_m
+        centre = new_centre
+        travelled += advance
+    return arm, core
