@@ -73,6 +73,8 @@ MIDDLE_MCP = 9
 WRIST = 0
 THUMB_TIP = 4
 INDEX_TIP = 8
+#: Half-size (pixels) of the window where the wrist's surface depth is read.
+WRIST_WINDOW_PX = 7
 #: Kernel (pixels) of the closing that fills colour-test holes inside the traced arm.
 ARM_CLOSING_PX = 15
 _ENCODING_MAGIC = b"VEDM"
@@ -251,6 +253,27 @@ def _near_skeleton(points: np.ndarray, starts: np.ndarray, ends: np.ndarray, bou
     return near
 
 
+def _wrist_surface_point(depth: np.ndarray, reachable: np.ndarray, landmarks_px: np.ndarray,
+                         landmarks_cam: np.ndarray, K: np.ndarray, config: MaskConfig) -> np.ndarray:
+    """Where the arm starts: the measured surface at the wrist's pixel.
+
+    The lifted wrist is a joint centre placed by the hand fit, and on real stereo depth it was
+    found up to 7 cm off along the ray; the trace needs a point on the connected surface. Falls
+    back to the lifted wrist when the pixel's window has no connected depth."""
+    x, y = landmarks_px[WRIST]
+    if not (np.isfinite(x) and np.isfinite(y)):
+        return landmarks_cam[WRIST]
+    r = WRIST_WINDOW_PX
+    col, row = int(round(x)), int(round(y))
+    y0, y1 = max(0, row - r), min(depth.shape[0], row + r + 1)
+    x0, x1 = max(0, col - r), min(depth.shape[1], col + r + 1)
+    window = depth[y0:y1, x0:x1][reachable[y0:y1, x0:x1]]
+    if window.size == 0:
+        return landmarks_cam[WRIST]
+    z = float(np.median(window))
+    return _deproject(np.array([y], dtype=float), np.array([x], dtype=float), np.array([z]), K)[0]
+
+
 def grasp_point(landmarks_cam: np.ndarray) -> np.ndarray | None:
     """``(3,)`` midpoint of the thumb and index tips (where a held object is), or None."""
     tips = landmarks_cam[[THUMB_TIP, INDEX_TIP]]
@@ -395,7 +418,8 @@ def embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam
     if config.trace_arm and axis is not None:
         # Near the fingers only the hand rule decides (an object there is not arm); a sleeve at the
         # wrist is arm even though it is not skin.
-        traced, core = trace_arm(points, landmarks_cam[WRIST], axis, config.arm)
+        wrist = _wrist_surface_point(filled, reachable, landmarks_px, landmarks_cam, k, config)
+        traced, core = trace_arm(points, wrist, axis, config.arm)
         arm = traced & ~grasp_zone & ~near_fingers
         if ycrcb is not None:
             # The arm may wear a sleeve: its colour is sampled on the tube's core, and a tube pixel
@@ -404,23 +428,23 @@ def embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam
             arm_colour = ycrcb[rows, cols]
             arm &= (skin_compatible(arm_colour, skin_model, config.skin_max_distance) if skin_model else True) | \
                 (skin_compatible(arm_colour, arm_model, config.skin_max_distance) if arm_model else False)
-    allowed = np.zeros(depth.shape, dtype=bool)
-    allowed[rows[hand | arm], cols[hand | arm]] = True
-    if config.trace_arm and axis is not None and arm.any():
-        # Shadowed or specular patches inside the arm fail the colour test; close them within the tube.
-        tube = np.zeros(depth.shape, dtype=bool)
-        tube[rows[traced & ~grasp_zone & ~near_fingers], cols[traced & ~grasp_zone & ~near_fingers]] = True
-        arm_only = np.zeros(depth.shape, dtype=bool)
-        arm_only[rows[arm], cols[arm]] = True
-        allowed |= _close(arm_only, ARM_CLOSING_PX) & tube
-    region_seeds = _seed_pixels(filled, allowed, landmarks_px, landmarks_cam, config)
+    hand_allowed = np.zeros(depth.shape, dtype=bool)
+    hand_allowed[rows[hand], cols[hand]] = True
+    region_seeds = _seed_pixels(filled, hand_allowed, landmarks_px, landmarks_cam, config)
     if region_seeds.shape[0] == 0:
         mask = _landmark_hull_mask(depth.shape, landmarks_px, config)
         return mask, MaskInfo("landmark_hull", 0, 0, int(mask.sum()), axis)
-    region = _flood(filled, allowed, region_seeds, config.depth_step_m)
+    region = _flood(filled, hand_allowed, region_seeds, config.depth_step_m)
+    # The arm is connected by construction (traced through the connected region from the wrist);
+    # it need not connect through pixels the hand's colour test kept (a dark forearm, a light palm).
     arm_map = np.zeros(depth.shape, dtype=bool)
     arm_map[rows[arm], cols[arm]] = True
-    arm_map &= region
+    if arm_map.any():
+        # Shadowed or specular patches inside the arm fail the colour test; close them within the tube.
+        tube = np.zeros(depth.shape, dtype=bool)
+        tube[rows[traced & ~grasp_zone & ~near_fingers], cols[traced & ~grasp_zone & ~near_fingers]] = True
+        arm_map |= _close(arm_map, ARM_CLOSING_PX) & tube
+    region |= arm_map
     if arm_map.any() and config.silhouette_band_px > 0:
         band = _dilate(arm_map, 2 * config.silhouette_band_px + 1) & ~region
         unreliable = ~raw_valid | _mixed_depth_pixels(np.where(raw_valid, depth, 0.0).astype(np.float32),
