@@ -1,4 +1,4 @@
-"""`ved-data bench hands|retarget|canonical|augment`: print benchmark figures (and JSON with --json)."""
+"""`ved-data bench hands|retarget|real|canonical|augment`: print benchmark figures (and JSON with --json)."""
 
 from __future__ import annotations
 
@@ -59,6 +59,17 @@ def retarget(
 
     figures = bench_retarget(episodes, frames, noise, seed, fps, EXAMPLE_RAW if with_example else None)
     _show("bench retarget", figures, as_json)
+
+
+@bench_app.command("real")
+def real(
+    labels: Optional[Path] = typer.Option(None, help="Labels root (default: the repository's tests/data/real_labels)."),
+    as_json: bool = JsonOpt,
+) -> None:
+    """Masks against hand-drawn outlines on real RGB-D frames: arm coverage, held object masked, flag rates."""
+    from ved_data.bench.real import DEFAULT_LABELS, bench_real
+
+    _show("bench real", bench_real(labels or DEFAULT_LABELS), as_json)
 
 
 @bench_app.command("canonical")

@@ -52,12 +52,21 @@ class ArmTraceConfig:
     """A slab whose points reach out to this fraction of the radius (90th percentile) has left
     the arm for a wide surface (the torso, a table): the trace ends there. On real SR305 frames
     arm slabs reached 0.45-0.85 of it, the slab that entered the body 0.93."""
+    voxel_m: float = 0.01
+    """The trace runs on voxel centroids of this size (a 720p frame has ~10^6 connected points;
+    the arm's geometry is centimetres), and every point takes its voxel's verdict."""
     fill_check_after_m: float = 0.1
     """...but only this far from the wrist: the first slabs hold the wrist and the heel of the hand."""
 
     def __post_init__(self) -> None:
         if self.radius_m <= 0 or self.slab_m <= 0 or self.max_length_m <= 0:
             raise VedError(f"ArmTraceConfig: radius, slab and length must be > 0, got {self}")
+
+
+def _weighted_percentile(values: np.ndarray, weights: np.ndarray, fraction: float) -> float:
+    order = np.argsort(values)
+    cumulative = np.cumsum(weights[order])
+    return float(values[order][np.searchsorted(cumulative, fraction * cumulative[-1])])
 
 
 def _rotate_toward(current: np.ndarray, target: np.ndarray, max_turn_rad: float) -> np.ndarray:
@@ -76,7 +85,7 @@ def _rotate_toward(current: np.ndarray, target: np.ndarray, max_turn_rad: float)
 
 
 def initial_direction(points: np.ndarray, wrist: np.ndarray, hand_axis: np.ndarray,
-                      config: ArmTraceConfig) -> np.ndarray:
+                      config: ArmTraceConfig, weights: np.ndarray | None = None) -> np.ndarray:
     """Where the arm leaves the wrist, measured on the points around it.
 
     The hand's axis (wrist minus middle knuckle) is a poor guide once the wrist flexes, and its
@@ -89,9 +98,10 @@ def initial_direction(points: np.ndarray, wrist: np.ndarray, hand_axis: np.ndarr
     in_ring = (distance >= low) & (distance <= high)
     cos_limit = np.cos(np.deg2rad(config.max_start_angle_deg))
     ahead = in_ring & (rel @ hand_axis >= cos_limit * distance)
-    if ahead.sum() < config.min_slab_points:
+    weights = np.ones(points.shape[0]) if weights is None else weights
+    if weights[ahead].sum() < config.min_slab_points:
         return hand_axis
-    direction = rel[ahead].mean(axis=0)
+    direction = np.average(rel[ahead], axis=0, weights=weights[ahead])
     norm = np.linalg.norm(direction)
     return direction / norm if norm > 1e-9 else hand_axis
 
@@ -116,9 +126,26 @@ def trace_arm(points: np.ndarray, wrist: np.ndarray, axis: np.ndarray,
         raise VedError(f"trace_arm: points must be (N, 3), got {points.shape}")
     direction = np.asarray(axis, dtype=np.float64)
     norm = np.linalg.norm(direction)
-    if norm < 1e-9 or not np.all(np.isfinite(wrist)):
+    if norm < 1e-9 or not np.all(np.isfinite(wrist)) or points.shape[0] == 0:
         return np.zeros(points.shape[0], dtype=bool), np.zeros(points.shape[0], dtype=bool)
-    direction = initial_direction(points, np.asarray(wrist, dtype=np.float64), direction / norm, config)
+    centroids, weights, voxel_of_point = voxel_centroids(points, config.voxel_m)
+    arm, core = _trace_on_centroids(centroids, weights, np.asarray(wrist, dtype=np.float64), direction / norm, config)
+    return arm[voxel_of_point], core[voxel_of_point]
+
+
+def voxel_centroids(points: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(V, 3)`` centroids and ``(V,)`` point counts of the occupied voxels, and ``(N,)`` each point's voxel."""
+    cells = np.floor((points - points.min(axis=0)) / voxel_m).astype(np.int64)
+    keys = cells[:, 0] | (cells[:, 1] << 21) | (cells[:, 2] << 42)
+    _, voxel_of_point, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    sums = np.stack([np.bincount(voxel_of_point, weights=points[:, k], minlength=counts.size) for k in range(3)], axis=1)
+    return sums / counts[:, None], counts.astype(np.float64), voxel_of_point
+
+
+def _trace_on_centroids(points: np.ndarray, weights: np.ndarray, wrist: np.ndarray, direction: np.ndarray,
+                        config: ArmTraceConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The slab loop of :func:`trace_arm` on weighted points (voxel centroids)."""
+    direction = initial_direction(points, wrist, direction, config, weights)
     centre = np.asarray(wrist, dtype=np.float64) - config.start_behind_m * direction
     arm = np.zeros(points.shape[0], dtype=bool)
     core = np.zeros(points.shape[0], dtype=bool)
@@ -130,10 +157,10 @@ def trace_arm(points: np.ndarray, wrist: np.ndarray, axis: np.ndarray,
         lateral = np.linalg.norm(rel - along[:, None] * direction, axis=1)
         radius = config.radius_m + config.radius_growth * travelled
         in_slab = (along >= 0.0) & (along <= config.slab_m) & (lateral <= radius)
-        count = int(in_slab.sum())
+        count = int(weights[in_slab].sum())
         if count < config.min_slab_points:
             break
-        fill = float(np.percentile(lateral[in_slab], 90)) / radius
+        fill = _weighted_percentile(lateral[in_slab], weights[in_slab], 0.9) / radius
         logger.debug("arm slab at %.2f m: %d points, filled to %.2f of the radius", travelled, count, fill)
         if fill > config.max_fill and travelled >= config.fill_check_after_m:
             break
@@ -141,7 +168,8 @@ def trace_arm(points: np.ndarray, wrist: np.ndarray, axis: np.ndarray,
         core |= in_slab & (lateral <= config.core_fraction * radius)
         # The slab's far half says where the arm goes next; the near half is shared with the last slab.
         far = in_slab & (along >= 0.5 * config.slab_m)
-        target = points[far].mean(axis=0) if far.sum() >= config.min_slab_points // 2 else points[in_slab].mean(axis=0)
+        use = far if weights[far].sum() >= config.min_slab_points // 2 else in_slab
+        target = np.average(points[use], axis=0, weights=weights[use])
         direction = _rotate_toward(direction, target - centre, max_turn)
         # Next slab starts half a slab on, re-centred on the arm (the centroid lies on its visible skin).
         new_centre = target - 0.25 * config.slab_m * direction

@@ -240,17 +240,37 @@ def _deproject(rows: np.ndarray, cols: np.ndarray, z: np.ndarray, K: np.ndarray)
     return np.stack([(cols - cx) / fx * z, (rows - cy) / fy * z, z], axis=1)
 
 
-def _near_skeleton(points: np.ndarray, starts: np.ndarray, ends: np.ndarray, bounds: np.ndarray) -> np.ndarray:
-    """:func:`points_near_segments` after a cheap bounding-box cut (most points are far from the hand)."""
-    near = np.zeros(points.shape[0], dtype=bool)
+def _skeleton_distances(points: np.ndarray, starts: np.ndarray, ends: np.ndarray, reach: float
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Distances of the points near the hand to every bone, in one pass.
+
+    Returns ``(in_box, distances)``: ``(N,)`` bool for the points inside the skeleton's bounding
+    box grown by ``reach`` (most points are far from the hand) and ``(n, B)`` distances of those
+    points to each bone."""
+    in_box = np.zeros(points.shape[0], dtype=bool)
     if starts.shape[0] == 0:
-        return near
-    reach = bounds.max()
+        return in_box, np.zeros((0, 0))
     low = np.minimum(starts, ends).min(axis=0) - reach
     high = np.maximum(starts, ends).max(axis=0) + reach
     in_box = np.all((points >= low) & (points <= high), axis=1)
-    near[in_box] = points_near_segments(points[in_box], starts, ends, bounds)
-    return near
+    p = points[in_box]
+    axis = ends - starts
+    length_sq = np.maximum(np.sum(axis ** 2, axis=1), 1e-12)
+    rel = p[:, None, :] - starts[None]                                    # (n, B, 3)
+    s = np.clip(np.einsum("nbk,bk->nb", rel, axis) / length_sq, 0.0, 1.0)
+    return in_box, np.sqrt(np.sum((rel - s[..., None] * axis[None]) ** 2, axis=-1))
+
+
+def _within(in_box: np.ndarray, distances: np.ndarray, bounds: np.ndarray, bones: np.ndarray | None = None
+            ) -> np.ndarray:
+    """``(N,)`` bool: within ``bounds[b]`` of some bone ``b`` (of ``bones`` only, if given)."""
+    out = np.zeros(in_box.shape[0], dtype=bool)
+    if distances.size:
+        close = distances <= bounds[None]
+        if bones is not None:
+            close &= bones[None]
+        out[in_box] = close.any(axis=1)
+    return out
 
 
 def _wrist_surface_point(depth: np.ndarray, reachable: np.ndarray, landmarks_px: np.ndarray,
@@ -399,9 +419,10 @@ def embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam
     points = _deproject(rows, cols, filled[rows, cols].astype(np.float64), k)
     starts, ends, bounds, radii, finger_bones = skeleton_segments(landmarks_cam, config.finger_bound_m,
                                                                   config.palm_bound_m)
-    near_hand = _near_skeleton(points, starts, ends, bounds)
-    near_fingers = _near_skeleton(points, starts[finger_bones], ends[finger_bones], bounds[finger_bones])
-    inside_finger = _near_skeleton(points, starts, ends, radii + config.surface_margin_m)
+    in_box, distances = _skeleton_distances(points, starts, ends, float(bounds.max()) if bounds.size else 0.0)
+    near_hand = _within(in_box, distances, bounds)
+    near_fingers = _within(in_box, distances, bounds, finger_bones)
+    inside_finger = _within(in_box, distances, radii + config.surface_margin_m)
     grasp_zone = _in_grasp_zone(points, landmarks_cam, config.grasp_zone_m)
 
     ycrcb = to_ycrcb(np.asarray(color)) if color is not None else None
