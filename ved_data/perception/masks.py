@@ -47,7 +47,7 @@ import logging
 import struct
 import zlib
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -101,6 +101,8 @@ class MaskConfig:
     never enters it and non-skin pixels there are never added by the dilation."""
     skin_max_distance: float = 3.0
     """Chroma distance (Mahalanobis, in sample standard deviations) within which a pixel is skin."""
+    finger_skin_max_distance: float = 6.0
+    """The same, for pixels inside a finger's own radius of its bone."""
     hole_bridge_px: int = 12
     """Invalid depth pixels this close to a measurement take its depth, so the fill crosses them."""
     silhouette_band_px: int = 12
@@ -115,6 +117,10 @@ class MaskConfig:
     """Largest turn of the traced axis per 4 cm step."""
     trace_arm: bool = True
     """Follow the forearm from the wrist; False masks the hand alone."""
+    work_width_px: int = 640
+    """Wider frames are masked at this width and the mask scaled back (nearest): the mask's
+    geometry is centimetres and its margin 10 px, so a 720p or 1080p frame need not pay 3-7x
+    the pixel work of a 640-wide one. 0 = always full resolution."""
     seed_tolerance_m: float = 0.04
     """A landmark pixel seeds the fill only if its depth is within this of the 3D landmark's z."""
     seed_search_radius_px: int = 2
@@ -380,6 +386,10 @@ def embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam
                     color: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
     """Mask of the hand and arm in one frame (the steps are in the module docstring).
 
+    Frames wider than ``config.work_width_px`` are masked at that width (depth resampled by
+    nearest neighbour, so no depths are mixed; the dilation kernel scaled alike) and the mask is
+    scaled back by nearest neighbour.
+
     Args:
         depth_m: ``(H, W)`` float depth in metres (0 = hole), registered to the landmarks' image.
         landmarks_px: ``(21, 2)`` pixel landmarks (NaN rows = unknown).
@@ -389,9 +399,34 @@ def embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam
         color: ``(H, W, 3)`` uint8 RGB of the same frame; without it the mask is geometric only.
 
     Returns:
-        ``(H, W)`` bool mask and a :class:`MaskInfo`.
+        ``(H, W)`` bool mask and a :class:`MaskInfo` (pixel counts at the working resolution).
     """
     config = config or MaskConfig()
+    depth = np.asarray(depth_m)
+    height, width = depth.shape[:2]
+    if not config.work_width_px or width <= config.work_width_px:
+        return _embodiment_mask(depth_m, landmarks_px, landmarks_cam, K, config, color)
+    scale = config.work_width_px / width
+    size = (config.work_width_px, max(1, int(round(height * scale))))
+    sx, sy = size[0] / width, size[1] / height
+    fx, fy, cx, cy = check_intrinsics(K)
+    small_K = (fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5)
+    small_px = (np.asarray(landmarks_px, dtype=np.float64) + 0.5) * [sx, sy] - 0.5
+    small_depth = cv2.resize(np.asarray(depth, dtype=np.float32), size, interpolation=cv2.INTER_NEAREST)
+    small_color = cv2.resize(np.asarray(color), size, interpolation=cv2.INTER_AREA) if color is not None else None
+    small_config = replace(config, work_width_px=0,
+                           dilation_px=int(round(config.dilation_px * scale)),
+                           hole_bridge_px=int(round(config.hole_bridge_px * scale)),
+                           silhouette_band_px=int(round(config.silhouette_band_px * scale)))
+    small_mask, info = _embodiment_mask(small_depth, small_px, landmarks_cam, small_K, small_config, small_color)
+    mask = cv2.resize(small_mask.astype(np.uint8), (width, height), interpolation=cv2.INTER_NEAREST).astype(bool)
+    return mask, info
+
+
+def _embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam: np.ndarray,
+                     K: Iterable[float], config: MaskConfig,
+                     color: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
+    """:func:`embodiment_mask` at the frame's own resolution (same arguments)."""
     depth, landmarks_px, landmarks_cam = _check_inputs(depth_m, landmarks_px, landmarks_cam)
     k = check_intrinsics(K)
     if color is not None and np.asarray(color).shape[:2] != depth.shape:
@@ -430,8 +465,13 @@ def embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam
     if ycrcb is not None:
         skin_model = fit_skin_model(ycrcb[rows[inside_finger & ~grasp_zone], cols[inside_finger & ~grasp_zone]])
     if skin_model is not None:
-        skin = skin_compatible(ycrcb[rows, cols], skin_model, config.skin_max_distance)
-        hand = near_hand & (skin | inside_finger)
+        hand = np.zeros_like(near_hand)
+        colour = ycrcb[rows[near_hand], cols[near_hand]]
+        skin = skin_compatible(colour, skin_model, config.skin_max_distance)
+        # Inside a finger's own radius the colour test is looser (shading, nails), not absent:
+        # MediaPipe's bones run over the object where the fingers are hidden behind it.
+        loose = skin_compatible(colour, skin_model, config.finger_skin_max_distance)
+        hand[near_hand] = skin | (inside_finger[near_hand] & loose)
     else:
         hand = near_hand           # depth-only input: nothing tells a fingertip from what it touches
 

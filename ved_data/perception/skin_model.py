@@ -6,9 +6,11 @@ the object's face with it (59-76 % of a held foam block on a real D400 sequence)
 beside the bones, whatever its tone or lighting, is sampled every frame from pixels that lie
 on the hand beyond doubt (close to the palm and finger bones), and a pixel near the grasp is
 kept in the mask only if its chroma fits that sample. Chroma (Cr, Cb of YCrCb) is used because
-it is far less sensitive to shading than RGB; saturated pixels carry no chroma and are treated
-as compatible with skin (overexposed skin against a white wall is common), so the model never
-removes them on colour grounds.
+it is far less sensitive to shading than RGB; brightness (Y) joins it with a wide spread, because
+chroma alone did not separate a dark grey bottle from pale skin on a real ZED frame (2.6 sample
+standard deviations apart) while brightness did (Y 66 against 138). Saturated pixels carry no
+chroma and are treated as compatible with skin (overexposed skin against a white wall is
+common), so the model never removes them on colour grounds.
 """
 
 from __future__ import annotations
@@ -28,19 +30,18 @@ MIN_SAMPLES = 50
 
 @dataclass(frozen=True)
 class SkinModel:
-    """Mean and inverse covariance of (Cr, Cb) over sample pixels known to be on the hand."""
+    """Mean and inverse covariance of (Y, Cr, Cb) over sample pixels known to be on the hand."""
 
     mean: np.ndarray
-    """``(2,)`` mean chroma."""
+    """``(3,)`` mean YCrCb."""
     inverse_covariance: np.ndarray
-    """``(2, 2)``."""
+    """``(3, 3)``."""
     num_samples: int
 
     def distance_sq(self, ycrcb: np.ndarray) -> np.ndarray:
         """Squared Mahalanobis distance of ``(..., 3)`` YCrCb pixels to the model, ``(...)``."""
-        delta = ycrcb[..., 1:].astype(np.float32) - self.mean.astype(np.float32)
-        inv = self.inverse_covariance.astype(np.float32)
-        return np.einsum("...i,ij,...j->...", delta, inv, delta)
+        delta = ycrcb.astype(np.float32) - self.mean.astype(np.float32)
+        return np.einsum("...i,...i->...", delta @ self.inverse_covariance.astype(np.float32), delta)
 
 
 def to_ycrcb(rgb: np.ndarray) -> np.ndarray:
@@ -51,29 +52,30 @@ def to_ycrcb(rgb: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2YCrCb)
 
 
-def fit_skin_model(ycrcb_samples: np.ndarray, min_std: float = 3.0) -> SkinModel | None:
-    """Robust (median / MAD-trimmed) chroma model from ``(N, 3)`` YCrCb samples; None if too few.
+def fit_skin_model(ycrcb_samples: np.ndarray, min_std: tuple[float, float, float] = (12.0, 3.0, 3.0)
+                   ) -> SkinModel | None:
+    """Robust (median / MAD-trimmed) YCrCb model from ``(N, 3)`` samples; None if too few.
 
     Saturated samples are left out (they carry no chroma); the covariance is floored at
-    ``min_std`` per channel so that a very uniform hand does not make every other pixel an outlier.
+    ``min_std`` per channel so that a very uniform hand does not make every other pixel an
+    outlier (brightness gets the widest floor: shading changes it most).
     """
     samples = np.asarray(ycrcb_samples).reshape(-1, 3)
     samples = samples[samples[:, 0] < SATURATED_LUMA].astype(np.float64)
     if samples.shape[0] < MIN_SAMPLES:
         return None
-    chroma = samples[:, 1:]
-    median = np.median(chroma, axis=0)
-    mad = np.median(np.abs(chroma - median), axis=0) * 1.4826 + 1e-6
-    core = np.all(np.abs(chroma - median) <= 3.0 * mad, axis=1)
+    median = np.median(samples, axis=0)
+    mad = np.median(np.abs(samples - median), axis=0) * 1.4826 + 1e-6
+    core = np.all(np.abs(samples - median) <= 3.0 * mad, axis=1)
     if core.sum() < MIN_SAMPLES:
-        core = np.ones(chroma.shape[0], dtype=bool)
-    mean = chroma[core].mean(axis=0)
-    covariance = np.cov(chroma[core].T) + np.eye(2) * min_std ** 2
+        core = np.ones(samples.shape[0], dtype=bool)
+    mean = samples[core].mean(axis=0)
+    covariance = np.cov(samples[core].T) + np.diag(np.square(min_std))
     return SkinModel(mean=mean, inverse_covariance=np.linalg.inv(covariance), num_samples=int(core.sum()))
 
 
 def skin_compatible(ycrcb: np.ndarray, model: SkinModel | None, max_distance: float = 3.0) -> np.ndarray:
-    """``(...)`` bool: chroma within ``max_distance`` (Mahalanobis) of the model, or saturated.
+    """``(...)`` bool: within ``max_distance`` (Mahalanobis) of the model, or saturated.
 
     With no model every pixel is compatible (colour then plays no part)."""
     if model is None:
