@@ -27,7 +27,8 @@ bones reaches the object's face); each step below answers one of those failures:
    border or the body; the grasp zone is never part of it.
 5. **Silhouette.** Invalid or mixed ("flying") depth pixels within ``silhouette_band_px`` of the
    arm join the mask: they carry the arm's colour and would put arm-coloured points anywhere
-   between the arm and the background.
+   between the arm and the background. Near or inside the hand they join it only when their
+   colour is skin (an unmeasured patch of the held object stays).
 6. **Margin.** The region is dilated with a ``dilation_px`` square kernel (:data:`MASK_DILATION_PX`
    = 10, the paper's "kernel size of 10"), except into pixels of the grasp zone (within
    ``grasp_zone_m`` of the thumb-index midpoint) whose colour is not skin: the held object.
@@ -56,7 +57,7 @@ from ved_data.errors import VedError
 from ved_data.perception.arm_tracing import ArmTraceConfig, trace_arm
 from ved_data.perception.depth_holes import bridge_depth_holes
 from ved_data.perception.landmarks import NUM_LANDMARKS
-from ved_data.perception.lifting import HAND_JOINT_RADIUS_M, check_intrinsics
+from ved_data.perception.lifting import HAND_JOINT_RADIUS_M, check_intrinsics, sample_landmark_depth
 from ved_data.perception.skin_model import fit_skin_model, skin_compatible, to_ycrcb
 
 logger = logging.getLogger(__name__)
@@ -121,6 +122,10 @@ class MaskConfig:
     """Wider frames are masked at this width and the mask scaled back (nearest): the mask's
     geometry is centimetres and its margin 10 px, so a 720p or 1080p frame need not pay 3-7x
     the pixel work of a 640-wide one. 0 = always full resolution."""
+    skeleton_front_m: float = 0.08
+    """A joint's measured skin depth may lie this far in front of its lifted position and still be used."""
+    skeleton_back_m: float = 0.03
+    """...or this far behind it."""
     seed_tolerance_m: float = 0.04
     """A landmark pixel seeds the fill only if its depth is within this of the 3D landmark's z."""
     seed_search_radius_px: int = 2
@@ -279,6 +284,29 @@ def _within(in_box: np.ndarray, distances: np.ndarray, bounds: np.ndarray, bones
     return out
 
 
+def skeleton_on_measured_surface(depth: np.ndarray, landmarks_px: np.ndarray, landmarks_cam: np.ndarray,
+                                 K: np.ndarray, config: MaskConfig) -> np.ndarray:
+    """``(21, 3)`` skeleton for the mask: each joint at its measured skin depth where that is plausible.
+
+    The lifted landmarks come from one similarity fit of MediaPipe's hand model; on real stereo
+    depth the fit was found to bend the hand, wrist and fingertips 5-7 cm behind the skin that
+    the depth shows at their own pixels, so bounds around those bones missed the back of the hand.
+    The mask needs where the hand *is*: a joint whose robust depth sample lies between
+    ``skeleton_front_m`` in front of and ``skeleton_back_m`` behind its lifted position is put on
+    its ray at that depth plus its joint radius; the others keep the lifted position."""
+    samples, _ = sample_landmark_depth(depth, landmarks_px)
+    joints = np.array(landmarks_cam, dtype=np.float64)
+    radius = np.asarray(HAND_JOINT_RADIUS_M)
+    z = samples + radius
+    usable = np.isfinite(z) & np.all(np.isfinite(joints), axis=1) & np.all(np.isfinite(landmarks_px), axis=1)
+    usable &= (z >= joints[:, 2] - config.skeleton_front_m) & (z <= joints[:, 2] + config.skeleton_back_m)
+    if usable.any():
+        rows = np.asarray(landmarks_px)[usable, 1]
+        cols = np.asarray(landmarks_px)[usable, 0]
+        joints[usable] = _deproject(rows, cols, z[usable], K)
+    return joints
+
+
 def _wrist_surface_point(depth: np.ndarray, reachable: np.ndarray, landmarks_px: np.ndarray,
                          landmarks_cam: np.ndarray, K: np.ndarray, config: MaskConfig) -> np.ndarray:
     """Where the arm starts: the measured surface at the wrist's pixel.
@@ -356,6 +384,14 @@ def _flood(depth: np.ndarray, passable: np.ndarray, seeds: np.ndarray, step_m: f
         if fill_mask[y + 1, x + 1] == 0:
             cv2.floodFill(depth, fill_mask, (int(x), int(y)), 0, float(step_m), float(step_m), flags)
     return fill_mask[1:-1, 1:-1] == 255
+
+
+def _fill_holes(mask: np.ndarray) -> np.ndarray:
+    """``mask`` with every background region not connected to the image border filled."""
+    outside = np.zeros((mask.shape[0] + 2, mask.shape[1] + 2), dtype=np.uint8)
+    outside[1:-1, 1:-1] = mask.astype(np.uint8)
+    cv2.floodFill(outside, None, (0, 0), 2)
+    return outside[1:-1, 1:-1] != 2
 
 
 def _close(mask: np.ndarray, size: int) -> np.ndarray:
@@ -439,6 +475,7 @@ def _embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_ca
         return np.zeros(depth.shape, dtype=bool), MaskInfo("empty", 0, 0, 0, None)
 
     raw_valid = (depth > config.min_depth_m) & (depth < config.max_depth_m)
+    landmarks_cam = skeleton_on_measured_surface(np.where(raw_valid, depth, 0.0), landmarks_px, landmarks_cam, k, config)
     filled, _ = bridge_depth_holes(np.where(raw_valid, depth, 0.0), config.hole_bridge_px, config.min_depth_m)
     valid = filled > config.min_depth_m
     seeds = _seed_pixels(filled, valid, landmarks_px, landmarks_cam, config)
@@ -506,11 +543,22 @@ def _embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_ca
         tube[rows[traced & ~grasp_zone & ~near_fingers], cols[traced & ~grasp_zone & ~near_fingers]] = True
         arm_map |= _close(arm_map, ARM_CLOSING_PX) & tube
     region |= arm_map
-    if arm_map.any() and config.silhouette_band_px > 0:
-        band = _dilate(arm_map, 2 * config.silhouette_band_px + 1) & ~region
+    if config.silhouette_band_px > 0:
         unreliable = ~raw_valid | _mixed_depth_pixels(np.where(raw_valid, depth, 0.0).astype(np.float32),
                                                       config.depth_step_m)
-        region |= band & unreliable
+        band_kernel = 2 * config.silhouette_band_px + 1
+        if arm_map.any():
+            region |= _dilate(arm_map, band_kernel) & ~region & unreliable
+        # Unmeasured pixels inside or beside the hand (a stereo camera loses smooth skin) belong to
+        # it when they look like it; an unmeasured patch of the held object does not.
+        near = (_fill_holes(region) | _dilate(region, band_kernel)) & ~region & unreliable
+        if skin_model is not None and near.any():
+            near_rows, near_cols = np.nonzero(near)
+            skin_like = skin_compatible(ycrcb[near_rows, near_cols], skin_model, config.skin_max_distance)
+            near[near_rows[~skin_like], near_cols[~skin_like]] = False
+        elif skin_model is None:
+            near &= _fill_holes(region)
+        region |= near
     mask = _dilate(region, config.dilation_px)
     if skin_model is not None:
         mask &= ~_object_pixels_in_margin(mask & ~region, filled, ycrcb, skin_model, landmarks_cam, k, config)
@@ -519,19 +567,20 @@ def _embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_ca
     return mask, info
 
 
-def _object_pixels_in_margin(margin: np.ndarray, depth: np.ndarray, ycrcb: np.ndarray | None,
-                             skin_model, landmarks_cam: np.ndarray, K: np.ndarray,
-                             config: MaskConfig) -> np.ndarray:
-    """``(H, W)`` bool: dilation-margin pixels in the grasp zone that are not skin (the held object)."""
+def _object_pixels_in_margin(margin: np.ndarray, depth: np.ndarray, ycrcb: np.ndarray, skin_model,
+                             landmarks_cam: np.ndarray, K: np.ndarray, config: MaskConfig) -> np.ndarray:
+    """``(H, W)`` bool: dilation-margin pixels in the grasp zone that are not skin (the held object).
+
+    Elsewhere the margin stays whatever its colour: it covers the hand's fringe (flying pixels,
+    a colour-depth offset), and on the labelled real frames dropping non-skin margin pixels that
+    continue at the hand's depth cost more arm than it saved object."""
     rows, cols = np.nonzero(margin)
     out = np.zeros(margin.shape, dtype=bool)
     if rows.size == 0:
         return out
     z = depth[rows, cols].astype(np.float64)
-    measured = z > config.min_depth_m
-    zone = measured & _in_grasp_zone(_deproject(rows, cols, z, K), landmarks_cam, config.grasp_zone_m)
-    if skin_model is not None and ycrcb is not None:
-        zone &= ~skin_compatible(ycrcb[rows, cols], skin_model, config.skin_max_distance)
+    zone = (z > config.min_depth_m) & _in_grasp_zone(_deproject(rows, cols, z, K), landmarks_cam, config.grasp_zone_m)
+    zone &= ~skin_compatible(ycrcb[rows, cols], skin_model, config.skin_max_distance)
     out[rows[zone], cols[zone]] = True
     return out
 
