@@ -139,6 +139,11 @@ class HandLandmarkerConfig:
     """True for selfie-mirrored footage: the real hand is then the mirror of what the image shows."""
     pad_to_square: bool = True
     """Pad frames to a square so MediaPipe's landmark projection is exact on 640x480 frames."""
+    tracker_warmup_frames: int = 2
+    """VIDEO mode: the first frame is fed this many extra times before the episode (results
+    discarded). MediaPipe's first result of a track comes from the palm detector's box, later ones
+    from the previous landmarks; on a real 720p frame repeated 12 times the first two frames'
+    landmarks lay 8-14 px from the settled ones and their masks were 9 % larger."""
     track_continuity_frac: float = 0.15
     """A lone hand whose wrist is within this fraction of the image diagonal of the last picked
     wrist is taken as the same hand even if its handedness label flipped for a frame."""
@@ -150,6 +155,8 @@ class HandLandmarkerConfig:
             raise VedError(f"running_mode must be 'video' or 'image', got {self.running_mode!r}")
         if self.num_hands < 1:
             raise VedError(f"num_hands must be >= 1, got {self.num_hands}")
+        if self.tracker_warmup_frames < 0:
+            raise VedError(f"tracker_warmup_frames must be >= 0, got {self.tracker_warmup_frames}")
 
 
 @dataclass
@@ -464,6 +471,7 @@ def detect_episode_landmarks(frames: Iterable[np.ndarray], fps: float,
     per_frame: list[list[HandDetection]] = []
     image_size: tuple[int, int] | None = None
     timestamps: list[int] = []
+    previous: np.ndarray | None = None
     with _open_landmarker(config, config.running_mode) as landmarker:
         for t, rgb in enumerate(frames):
             rgb = _check_rgb(rgb, frame=t)
@@ -473,9 +481,20 @@ def detect_episode_landmarks(frames: Iterable[np.ndarray], fps: float,
             elif size != image_size:
                 raise CaptureError(f"frame size {size} differs from the episode's {image_size}", frame=t)
             stamp = int(frame_timestamps_ms(t + 1, fps)[-1])
+            if previous is not None and np.array_equal(rgb, previous):
+                # A repeated frame (recorders duplicate frames when they drop some) gets the same
+                # answer: MediaPipe's tracker would move its landmarks by a few pixels.
+                per_frame.append(per_frame[-1])
+                timestamps.append(stamp)
+                continue
+            previous = rgb
             image, scale = _to_mp_image(rgb, config.pad_to_square)
             if config.running_mode == "video":
-                result = landmarker.detect_for_video(image, stamp)
+                warmup = config.tracker_warmup_frames
+                if t == 0:
+                    for w in range(warmup):          # prime the tracker on the first frame
+                        landmarker.detect_for_video(image, w)
+                result = landmarker.detect_for_video(image, stamp + warmup)
             else:
                 result = landmarker.detect(image)
             per_frame.append(_detections_from_result(result, scale, config.mirrored_input))

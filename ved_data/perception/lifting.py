@@ -84,7 +84,16 @@ class LiftConfig:
     """Rigid-fit inlier distance (covers MediaPipe's shape error plus depth noise)."""
     min_inliers: int = 6
     max_fit_residual_m: float = 0.012
-    """RMS inlier residual above which the frame is flagged ``fit_residual_high``."""
+    """RMS inlier residual above which a frame is flagged ``fit_residual_high``, unless the episode's
+    own residuals say this sensor is noisier (see ``residual_spread``)."""
+    residual_spread: float = 4.0
+    """Episode threshold: a frame's residual is high only above ``max_fit_residual_m`` *and* the
+    episode's median residual plus this many robust standard deviations (1.4826 MAD). The fit
+    residual mixes MediaPipe's shape error with the depth noise of the sensor at that distance;
+    fixed millimetres tuned on generated depth flagged half of a real ToF episode of 12 identical
+    frames (residuals 10.6-12.6 mm, threshold 12)."""
+    max_fit_residual_cap_m: float = 0.03
+    """...but a residual above this is always high (the fit has failed, whatever the sensor)."""
     estimate_scale: bool = True
     """Fit a scale too. MediaPipe's world landmarks follow an average hand size (measured on the
     project's 192 mm synthetic hand they came out 0.73-0.80x too small), so a rigid-only fit
@@ -607,6 +616,35 @@ def lift_landmarks(landmarks_px: np.ndarray, world_landmarks: np.ndarray, depth_
                       tip_occluded=tip_occluded)
 
 
+def episode_residual_threshold(residuals: np.ndarray, config: LiftConfig) -> float:
+    """The fit-residual threshold for one episode: the episode's robust spread, floored at
+    ``max_fit_residual_m`` and capped at ``max_fit_residual_cap_m``."""
+    finite = np.asarray(residuals, dtype=np.float64)
+    finite = finite[np.isfinite(finite)]
+    if finite.size < 3:
+        return config.max_fit_residual_m
+    median = float(np.median(finite))
+    spread = 1.4826 * float(np.median(np.abs(finite - median)))
+    return float(np.clip(median + config.residual_spread * spread, config.max_fit_residual_m,
+                         config.max_fit_residual_cap_m))
+
+
+def relax_residual_flags(results: list[LiftResult], config: LiftConfig) -> int:
+    """Clear ``fit_residual_high`` (in place) on frames whose residual is within the episode's own
+    threshold (:func:`episode_residual_threshold`); returns how many were cleared."""
+    measured = [r for r in results if np.isfinite(r.residual_m) and r.num_inliers >= config.min_inliers]
+    threshold = episode_residual_threshold(np.array([r.residual_m for r in measured]), config)
+    cleared = 0
+    for result in measured:
+        if result.flag & FrameFlag.FIT_RESIDUAL_HIGH and result.residual_m <= threshold:
+            result.flag = int(result.flag & ~FrameFlag.FIT_RESIDUAL_HIGH)
+            cleared += 1
+    if cleared:
+        logger.info("lifting: %d frame(s) within this episode's residual threshold %.1f mm kept",
+                    cleared, 1000 * threshold)
+    return cleared
+
+
 def _predicted_tip_surface(result: LiftResult, config: LiftConfig) -> np.ndarray:
     """``(F, 3)`` the fitted model's skin points at the fingertips of one frame."""
     tips = list(FINGERTIP_IDS)
@@ -680,6 +718,7 @@ def lift_episode(episode: EpisodeLandmarks, depth_frames: Iterable[np.ndarray], 
         results.append(lift_landmarks(episode.landmarks_px[t], episode.world_landmarks[t], depth, K, config))
     if len(results) != episode.num_frames:
         raise VedError(f"lift_episode: {len(results)} depth frames for {episode.num_frames} landmark frames")
+    relaxed = relax_residual_flags(results, config)
     recalibrated = self_calibrate_hidden_tips(results, episode.landmarks_px, K, config)
     flag = np.array([r.flag for r in results], dtype=np.uint8) | episode.flag.astype(np.uint8)
     lifted = EpisodeLift(
