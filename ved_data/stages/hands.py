@@ -58,7 +58,7 @@ def _jsonable(config: Any) -> dict[str, Any]:
 
 class HandsStage(Stage):
     name = "hands"
-    version = 2  # 2: a seen fingertip beats a model tip far behind it (lifting._fingertip_points)
+    version = 3  # 2: a seen fingertip beats a model tip far behind it (lifting._fingertip_points); 3: tracker warm-up, repeated frames, episode residual threshold
     depends_on = ("ingest",)
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
