@@ -6,7 +6,7 @@ see at a glance what each one claims. Arm pixels are tinted red, held-object pix
 doubtful `ignore` bands yellow; every polygon is outlined in the same colour.
 
     .venv/bin/python scripts/label_overlay.py tests/data/real_labels/zed_pour_bottle/1740349027.json
-    .venv/bin/python scripts/label_overlay.py LABEL.json --out overlay.jpg --max-width 640 --crop 600 250 1280 720
+    .venv/bin/python scripts/label_overlay.py LABEL.json --out overlay.jpg --crop 360 120 640 420 --scale 2
 """
 
 from __future__ import annotations
@@ -61,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data-root", type=Path, help="folder the label's image paths are relative to (default: tests/data)")
     parser.add_argument("--alpha", type=float, default=0.35, help="tint strength, 0..1")
     parser.add_argument("--crop", type=int, nargs=4, metavar=("X0", "Y0", "X1", "Y1"), help="keep only this region")
+    parser.add_argument("--scale", type=float, default=1.0, help="resize the (cropped) result by this factor, e.g. 2 for small hands")
     parser.add_argument("--max-width", type=int, help="downscale the result to at most this width")
     parser.add_argument("--jpeg-quality", type=int, default=85)
     args = parser.parse_args(argv)
@@ -81,6 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.crop:
         x0, y0, x1, y1 = args.crop
         out = out[y0:y1, x0:x1].copy()
+    if args.scale != 1.0:
+        out = cv2.resize(out, None, fx=args.scale, fy=args.scale,
+                         interpolation=cv2.INTER_NEAREST if args.scale > 1 else cv2.INTER_AREA)
     if args.max_width and out.shape[1] > args.max_width:
         factor = args.max_width / out.shape[1]
         out = cv2.resize(out, None, fx=factor, fy=factor, interpolation=cv2.INTER_AREA)
