@@ -1,4 +1,4 @@
-"""`ved-data bench hands|retarget|canonical|augment`: print benchmark figures (and JSON with --json)."""
+"""`ved-data bench hands|retarget|canonical|loader|augment`: print benchmark figures (and JSON with --json)."""
 
 from __future__ import annotations
 
@@ -71,6 +71,21 @@ def canonical(
     from ved_data.bench.canonical import bench_canonical
 
     _show("bench canonical", bench_canonical(raw, frames), as_json)
+
+
+@bench_app.command("loader")
+def loader(
+    raw: Path = typer.Option(EXAMPLE_RAW, help="Raw root to export and benchmark on."),
+    workspace: Optional[Path] = typer.Option(None, help="Re-use this workspace's (cached) export instead of a temporary one."),
+    samples: int = typer.Option(200, help="Samples timed per fast figure (lerobot's unfixed path gets fewer)."),
+    batch_size: int = typer.Option(8, help="DataLoader batch size."),
+    as_json: bool = JsonOpt,
+) -> None:
+    """Samples/s through LeRobotDataset with 20-step action chunks (before/after ved-data's reading
+    fixes, with and without the RGB view, DataLoader 0/2 workers) against RISE's per-sample rebuild."""
+    from ved_data.bench.loader import bench_loader_cli
+
+    _show("bench loader", bench_loader_cli(raw, workspace, samples, batch_size), as_json)
 
 
 @bench_app.command("jobs")
