@@ -116,7 +116,7 @@ def raw_frames_of_rows(result: api.CanonicalizeResult) -> list[RawFrame]:
     frames: list[RawFrame] = []
     for episode in sorted(result.report.episodes, key=lambda e: e.episode):
         ingest, actions_dir = episode.artifact("ingest"), episode.artifact("actions")
-        if ingest is None or actions_dir is None:
+        if ingest is None or actions_dir is None:  # the report's entry for the dataset itself
             continue
         table = artifacts.load_table(ingest[0] / artifacts.FRAMES_TABLE)
         actions = artifacts.load_table(actions_dir[0] / artifacts.ACTIONS_TABLE)
