@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from ved_data.export.cloud_stats import cloud_feature_stats
 from ved_data.export.lerobot_features import LABEL_CER, LABEL_PADDING, LABEL_SCENE, pack_cloud, unpack_cloud
@@ -50,11 +51,14 @@ def _dataset(example_build: dict) -> tuple[str, Path]:
 
 
 def test_lerobot_train_act_runs_on_the_export(example_build: dict, tmp_path: Path) -> None:
+    """lerobot-train ACT with 20-step action chunks, reading through ved-data's fixes (loaded with
+    lerobot's own plugin flag, as docs/datasets.md tells users to)."""
     repo_id, root = _dataset(example_build)
     command = [
         str(Path(sys.executable).with_name("lerobot-train")),
+        "--dataset.discover_packages_path=ved_data.export.lerobot_plugin",
         f"--dataset.repo_id={repo_id}", f"--dataset.root={root}",
-        "--policy.type=act", "--policy.device=cpu", "--policy.pretrained_backbone_weights=null",
+        "--policy.type=act", "--policy.chunk_size=20", "--policy.n_action_steps=20", "--policy.device=cpu", "--policy.pretrained_backbone_weights=null",
         "--policy.push_to_hub=false", "--steps=2", "--batch_size=2", "--num_workers=0",
         "--save_checkpoint=false", "--wandb.enable=false", f"--output_dir={tmp_path / 'train'}",
     ]
@@ -64,8 +68,8 @@ def test_lerobot_train_act_runs_on_the_export(example_build: dict, tmp_path: Pat
     assert "End of training" in done.stdout + done.stderr
 
 
-def test_lerobot_delete_and_split_work_on_the_export(example_build: dict, tmp_path: Path) -> None:
-    from lerobot.datasets.dataset_tools import delete_episodes, split_dataset
+def test_lerobot_delete_split_and_merge_work_on_the_export(example_build: dict, tmp_path: Path) -> None:
+    from lerobot.datasets.dataset_tools import delete_episodes, merge_datasets, split_dataset
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     repo_id, root = _dataset(example_build)
@@ -79,3 +83,27 @@ def test_lerobot_delete_and_split_work_on_the_export(example_build: dict, tmp_pa
     splits = split_dataset(dataset, {"train": [0], "val": list(range(1, dataset.num_episodes))}, output_dir=tmp_path / "split")
     assert splits["train"].num_episodes == 1 and splits["val"].num_episodes == dataset.num_episodes - 1
     assert len(splits["train"]) + len(splits["val"]) == len(dataset)
+    merged = merge_datasets([splits["train"], splits["val"]], output_repo_id=f"{repo_id}_merged", output_dir=tmp_path / "merged")
+    assert merged.num_episodes == dataset.num_episodes and len(merged) == len(dataset)
+    assert np.array_equal(merged[len(merged) - 1]["point_cloud"].numpy(), dataset[len(dataset) - 1]["point_cloud"].numpy())
+
+
+def test_lerobot_tools_output_reads_through_the_fixes(example_build: dict, tmp_path: Path) -> None:
+    """A dataset lerobot's tools wrote (here: episode 0 deleted) reads the same with ved-data's fixes."""
+    from lerobot.datasets.dataset_tools import delete_episodes
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from ved_data.export import lerobot_reading
+
+    repo_id, root = _dataset(example_build)
+    lerobot_reading.uninstall()
+    smaller = delete_episodes(LeRobotDataset(repo_id, root=root), [0], output_dir=tmp_path / "deleted", repo_id=f"{repo_id}_d")
+    chunk = {"action": [k / smaller.fps for k in range(20)]}
+    stock = LeRobotDataset(f"{repo_id}_d", root=tmp_path / "deleted", delta_timestamps=chunk)
+    with lerobot_reading.lerobot_reading_fixes():
+        fast = LeRobotDataset(f"{repo_id}_d", root=tmp_path / "deleted", delta_timestamps=chunk)
+        assert fast.hf_dataset.format["type"] == lerobot_reading.FORMAT_TYPE
+        for row in (0, len(fast) - 1):
+            a, b = stock[row], fast[row]
+            for key in ("point_cloud", "point_cloud_label", "action", "action_is_pad", "index", "episode_index"):
+                assert torch.equal(a[key], b[key]), key
