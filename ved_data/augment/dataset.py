@@ -91,8 +91,16 @@ def open_augmented_dataset(
     seed: int = 0,
     **lerobot_kwargs: Any,
 ) -> AugmentedDataset:
-    """Load a ved-data dataset with the config's action chunk and wrap it for augmentation."""
+    """Load a ved-data dataset with the config's action chunk and wrap it for augmentation.
+
+    Installs ved-data's lerobot reading fixes first (`ved_data.export.lerobot_reading`): without them
+    lerobot 0.6 converts the 20 clouds of every action chunk through Python objects.
+    """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
+    from ved_data.export.lerobot_reading import install
+
+    install()
 
     config = config or AugmentConfig()
     root = Path(dataset_root)

@@ -5,9 +5,11 @@ and the training loader on stored clouds against rebuilding clouds from RGB-D ev
   `voxel_down_sample`) over ours (`canonical_scene_cloud`), same frames, same run, one process.
 - export_fps: frames / seconds of the export stage (LeRobot writer incl. video encoding).
 - bytes_per_frame: the dataset folder's size / frames.
-- loader_ratio_vs_rebuild: samples/s reading the stored `point_cloud` rows of the dataset against
-  samples/s of what a RISE-style loader does per sample each epoch (decode the colour and depth
-  files, deproject, crop, voxelize with Open3D).
+- loader_ratio_vs_rise_rebuild: samples/s of what training reads — `LeRobotDataset[i]` with a
+  20-step action chunk, through ved-data's lerobot reading fixes, on the export without its RGB view —
+  against RISE's per-sample rebuild of the same frames (PIL decode, Open3D `create_from_rgbd_image`,
+  `voxel_down_sample`, crop); `loader_ratio_vs_rise_rebuild_with_rgb_view` also decodes the RGB view.
+  `ved-data bench loader` has the full before/after table (`ved_data/bench/loader.py`).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ved_data import api, artifacts
+from ved_data import api
 from ved_data.capture import discover_episodes, open_episode
 from ved_data.geometry.pointcloud import benchmark_canonical_vs_open3d, open3d_scene_cloud
 from ved_data.geometry.voxel import WorkspaceBox
@@ -62,24 +64,10 @@ def bench_canonical(raw_root: Path, frames: int = 10, loader_samples: int = 100,
         figures["bytes_per_frame"] = folder_size(result.dataset_path) / max(total, 1)
         figures["dataset_frames"] = total
 
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+        from ved_data.bench.loader import loader_vs_rise_rebuild, raw_frames_of_rows
 
-        dataset = LeRobotDataset(result.summary["repo_id"], root=result.dataset_path)
-        table = dataset.hf_dataset.with_format("numpy", columns=["point_cloud", "point_cloud_label"])
-        n = len(table)
-        stored = _time_per_call(lambda i: table[i % n]["point_cloud"].reshape(-1, 6), loader_samples)
-        frames_table = artifacts.load_table(result.report.episodes[0].artifact("ingest")[0] / artifacts.FRAMES_TABLE)
+        loader = loader_vs_rise_rebuild(result.dataset_path, result.summary["repo_id"], raw_frames_of_rows(result), loader_samples)
+        figures.update({f"loader_{name}": value for name, value in loader.items()})
         meta = episode.meta
-
-        def rebuild(i: int) -> np.ndarray:
-            row = i % len(frames_table["frame_index"])
-            color = episode.read_color(row)
-            depth = episode.read_depth_m(row)
-            return open3d_scene_cloud(color, depth, episode.intrinsics, workspace, recipe.cloud.voxel_size)[0]
-
-        rebuild_s = _time_per_call(rebuild, max(10, loader_samples // 5))
-        figures["loader_stored_samples_per_s"] = 1.0 / stored
-        figures["loader_rebuild_samples_per_s"] = 1.0 / rebuild_s
-        figures["loader_ratio_vs_rebuild"] = rebuild_s / stored
         figures["depth_scale"] = meta.depth_scale
     return figures

@@ -111,6 +111,43 @@ def rise_rebuild(frame: RawFrame, workspace_min: np.ndarray, workspace_max: np.n
     return np.concatenate([points[inside], rgb[inside]], axis=1)
 
 
+def rise_rate(raw_frames: list[RawFrame], provenance: dict[str, Any], order: np.ndarray, samples: int) -> float:
+    """Samples per second of `rise_rebuild` with the dataset's own crop and voxel size."""
+    low = np.asarray(provenance["workspace_crop"]["min"], np.float32)
+    high = np.asarray(provenance["workspace_crop"]["max"], np.float32)
+    voxel_size = float(provenance["voxel_size"])
+    return rate(lambda i: rise_rebuild(raw_frames[i], low, high, voxel_size), order, samples)
+
+
+def cloud_only_copy(dataset: Any, root: Path, delta_timestamps: dict[str, list[float]]) -> Any:
+    """The dataset without its video views (lerobot's `remove_feature`), opened with `delta_timestamps`."""
+    from lerobot.datasets.dataset_tools import remove_feature
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    repo_id = f"{dataset.repo_id}_cloud_only"
+    remove_feature(dataset, list(dataset.meta.video_keys), output_dir=root, repo_id=repo_id)
+    return LeRobotDataset(repo_id, root=root, delta_timestamps=delta_timestamps)
+
+
+def loader_vs_rise_rebuild(dataset_root: Path, repo_id: str, raw_frames: list[RawFrame], samples: int = 100, seed: int = 0) -> dict[str, float]:
+    """The short form `bench canonical` quotes: 20-step-chunk samples/s through `LeRobotDataset` with the
+    fixes (cloud only, and with the RGB view decoded) against RISE's rebuild of the same frames."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    provenance = json.loads((dataset_root / "meta" / "ved_data.json").read_text())
+    chunk = {"action": [k / int(provenance["counts"]["fps"]) for k in range(CHUNK_STEPS)]}
+    order = np.random.default_rng(seed).permutation(len(raw_frames))
+    figures = {"rise_rebuild_samples_per_s": rise_rate(raw_frames, provenance, order, max(10, samples // 5))}
+    with lerobot_reading_fixes(), tempfile.TemporaryDirectory() as tmp:
+        with_view = LeRobotDataset(repo_id, root=dataset_root, delta_timestamps=chunk)
+        cloud_only = cloud_only_copy(with_view, Path(tmp) / "cloud_only", chunk)
+        figures["item_chunk_cloud_only_samples_per_s"] = rate(lambda i: cloud_only[i], order, samples)
+        figures["item_chunk_samples_per_s"] = rate(lambda i: with_view[i], order, samples)
+    figures["ratio_vs_rise_rebuild"] = figures["item_chunk_cloud_only_samples_per_s"] / figures["rise_rebuild_samples_per_s"]
+    figures["ratio_vs_rise_rebuild_with_rgb_view"] = figures["item_chunk_samples_per_s"] / figures["rise_rebuild_samples_per_s"]
+    return figures
+
+
 def raw_frames_of_rows(result: api.CanonicalizeResult) -> list[RawFrame]:
     """Raw colour/depth files of every dataset row, in dataset order (the export's own frame order)."""
     frames: list[RawFrame] = []
@@ -140,13 +177,9 @@ def bench_loader(
 ) -> dict[str, Any]:
     """All figures of `ved-data bench loader` on one exported dataset (see the module docstring)."""
     import torch
-    from lerobot.datasets.dataset_tools import remove_feature
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     provenance = json.loads((dataset_root / "meta" / "ved_data.json").read_text())
-    workspace_min = np.asarray(provenance["workspace_crop"]["min"], np.float32)
-    workspace_max = np.asarray(provenance["workspace_crop"]["max"], np.float32)
-    voxel_size = float(provenance["voxel_size"])
     fps = int(provenance["counts"]["fps"])
     chunk = {"action": [k / fps for k in range(CHUNK_STEPS)]}
     order = np.random.default_rng(seed).permutation(len(raw_frames))
@@ -159,9 +192,7 @@ def bench_loader(
         "dataset_bytes_per_frame": folder_size(dataset_root) / max(len(raw_frames), 1),
     }
 
-    figures["rise_rebuild_samples_per_s"] = rate(
-        lambda i: rise_rebuild(raw_frames[i], workspace_min, workspace_max, voxel_size), order, max(10, samples // 5)
-    )
+    figures["rise_rebuild_samples_per_s"] = rise_rate(raw_frames, provenance, order, max(10, samples // 5))
 
     was_installed = is_installed()
     uninstall()  # "before": lerobot's reader exactly as installed
@@ -175,16 +206,11 @@ def bench_loader(
         figures["reading_fixes"] = fixes.to_dict()
         fast = LeRobotDataset(repo_id, root=dataset_root)
         fast_chunk = LeRobotDataset(repo_id, root=dataset_root, delta_timestamps=chunk)
+        cloud_chunk = cloud_only_copy(fast, Path(tmp) / "cloud_only", chunk)
         figures["after_hf_row_cloud_samples_per_s"] = rate(lambda i: fast.hf_dataset[i]["point_cloud"], order, samples)
         figures["after_item_samples_per_s"] = rate(lambda i: fast[i], order, samples)
         figures["after_item_chunk_samples_per_s"] = rate(lambda i: fast_chunk[i], order, samples)
-
-        views = [key for key in fast.meta.video_keys]
-        cloud_root = Path(tmp) / "cloud_only"
-        remove_feature(fast, views, output_dir=cloud_root, repo_id=f"{repo_id}_cloud_only")
-        cloud_chunk = LeRobotDataset(f"{repo_id}_cloud_only", root=cloud_root, delta_timestamps=chunk)
         figures["after_item_chunk_cloud_only_samples_per_s"] = rate(lambda i: cloud_chunk[i], order, samples)
-
         for n in workers:
             figures[f"dataloader_{n}_workers_samples_per_s"] = dataloader_rate(fast_chunk, n, batch_size, samples)
             figures[f"dataloader_{n}_workers_cloud_only_samples_per_s"] = dataloader_rate(cloud_chunk, n, batch_size, samples)
