@@ -80,7 +80,7 @@ def install() -> ReadingFixes:
         for name, replacement in (("_query_hf_dataset", _query_hf_dataset), ("_get_query_timestamps", _get_query_timestamps)):
             _ORIGINALS[name] = getattr(reader, name)
             setattr(reader, name, replacement)
-    rows = _zero_copy_rows_status()
+    rows = _zero_copy_rows_status(reader)
     if rows == "installed":
         _ORIGINALS["_load_hf_dataset"] = reader._load_hf_dataset
         reader._load_hf_dataset = _load_hf_dataset
@@ -90,6 +90,7 @@ def install() -> ReadingFixes:
 
 
 def is_installed() -> bool:
+    """Whether `install()` has run in this process (and `uninstall()` not since)."""
     return _state is not None
 
 
@@ -180,7 +181,9 @@ def _get_query_timestamps(self: Any, current_ts: float, query_indices: dict[str,
 # --- 2. rows without Python objects ------------------------------------------------------------------
 
 
-def _zero_copy_rows_status() -> str:
+def _zero_copy_rows_status(reader: type) -> str:
+    if list(inspect.signature(getattr(reader, "_load_hf_dataset", lambda: None)).parameters) != ["self"]:
+        return "left alone (DatasetReader._load_hf_dataset is not the lerobot 0.6 method this wraps)"
     try:
         from datasets.formatting import Formatter, _register_formatter  # noqa: F401
         from lerobot.datasets.io_utils import hf_transform_to_torch  # noqa: F401
