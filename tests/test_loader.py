@@ -170,3 +170,20 @@ def test_spawned_dataloader_workers_read_through_the_fixes(example_build: dict, 
             assert torch.equal(batch["point_cloud"][position], item["point_cloud"])
             assert torch.equal(batch["action"][position], item["action"])
             assert torch.equal(batch["action_is_pad"][position], item["action_is_pad"])
+
+
+def test_bench_loader_reports_every_figure_on_the_same_frames(example_build: dict, fresh_fixes, tmp_path) -> None:
+    """The benchmark runs end to end (figures are read from its output, not asserted as speeds here)."""
+    from ved_data.bench.loader import bench_loader, raw_frames_of_rows
+
+    result = example_build["result"]
+    frames = raw_frames_of_rows(result)
+    assert len(frames) == result.summary["frames"] and all(f.color_path.is_file() and f.depth_path.is_file() for f in frames)
+    figures = bench_loader(result.dataset_path, result.summary["repo_id"], frames, samples=8, scratch=tmp_path)
+    assert figures["reading_fixes"]["zero_copy_rows"] == "installed"
+    rates = [key for key in figures if key.endswith("_samples_per_s")]
+    assert {"rise_rebuild_samples_per_s", "before_item_chunk_samples_per_s", "after_item_chunk_cloud_only_samples_per_s",
+            "dataloader_0_workers_samples_per_s", "dataloader_2_workers_cloud_only_samples_per_s"} <= set(rates)
+    assert all(figures[key] > 0 for key in rates)
+    assert figures["ratio_vs_rise_rebuild"] == figures["after_item_chunk_cloud_only_samples_per_s"] / figures["rise_rebuild_samples_per_s"]
+    assert not lerobot_reading.is_installed()  # the benchmark leaves the process as it found it
