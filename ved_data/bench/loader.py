@@ -192,8 +192,10 @@ def bench_loader(
         "dataset_bytes_per_frame": folder_size(dataset_root) / max(len(raw_frames), 1),
     }
 
+    logger.info("bench loader: RISE's per-sample rebuild on %d frames", len(raw_frames))
     figures["rise_rebuild_samples_per_s"] = rise_rate(raw_frames, provenance, order, max(10, samples // 5))
 
+    logger.info("bench loader: lerobot as installed (%d chunked samples, about a second each)", slow)
     was_installed = is_installed()
     uninstall()  # "before": lerobot's reader exactly as installed
     plain = LeRobotDataset(repo_id, root=dataset_root)
@@ -204,6 +206,7 @@ def bench_loader(
 
     with lerobot_reading_fixes() as fixes, tempfile.TemporaryDirectory(dir=scratch) as tmp:
         figures["reading_fixes"] = fixes.to_dict()
+        logger.info("bench loader: with ved-data's reading fixes (%s)", fixes.to_dict())
         fast = LeRobotDataset(repo_id, root=dataset_root)
         fast_chunk = LeRobotDataset(repo_id, root=dataset_root, delta_timestamps=chunk)
         cloud_chunk = cloud_only_copy(fast, Path(tmp) / "cloud_only", chunk)
@@ -212,6 +215,7 @@ def bench_loader(
         figures["after_item_chunk_samples_per_s"] = rate(lambda i: fast_chunk[i], order, samples)
         figures["after_item_chunk_cloud_only_samples_per_s"] = rate(lambda i: cloud_chunk[i], order, samples)
         for n in workers:
+            logger.info("bench loader: DataLoader, %d workers", n)
             figures[f"dataloader_{n}_workers_samples_per_s"] = dataloader_rate(fast_chunk, n, batch_size, samples)
             figures[f"dataloader_{n}_workers_cloud_only_samples_per_s"] = dataloader_rate(cloud_chunk, n, batch_size, samples)
 
