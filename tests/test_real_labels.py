@@ -19,7 +19,7 @@ import pytest
 
 DATA = Path(__file__).resolve().parent / "data"
 LABELS = DATA / "real_labels"
-LABEL_FILES = sorted(LABELS.glob("*/*.json"))
+LABEL_FILES = sorted(p for p in LABELS.glob("*/*.json") if p.name != "camera.json")   # camera.json: the capture settings
 DATASETS = ("zed_pour_bottle", "fetch_pick_plush")
 KEYS = {"image", "depth", "width", "height", "arm", "object", "ignore", "held", "notes"}
 REPO = Path(__file__).resolve().parents[1]
@@ -37,7 +37,7 @@ def _load(path: Path) -> dict:
 
 
 def test_enough_frames_are_labelled_in_both_sequences():
-    per_dataset = {name: len(list((LABELS / name).glob("*.json"))) for name in DATASETS}
+    per_dataset = {name: sum(p.parent.name == name for p in LABEL_FILES) for name in DATASETS}
     assert sum(per_dataset.values()) >= 15, per_dataset
     assert all(count >= 5 for count in per_dataset.values()), per_dataset
     held = [_load(p)["held"] for p in LABEL_FILES]
