@@ -1,10 +1,9 @@
-"""Shared fixtures: paths to the real material in ../shared/data and small raw-capture factories."""
+"""Shared fixtures: the real test material in tests/data/ and small raw-capture factories."""
 
 from __future__ import annotations
 
 import hashlib
 import json
-import os
 from pathlib import Path
 
 import cv2
@@ -12,15 +11,10 @@ import numpy as np
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-SHARED_DATA = Path(os.environ.get("VED_DATA_SHARED", REPO_ROOT.parent / "shared" / "data"))
+#: Real captures the tests read, kept in the repository with their SOURCE.txt and licence
+#: (tests/data/README.md), so that a clone anywhere passes its tests.
+TEST_DATA = REPO_ROOT / "tests" / "data"
 EXAMPLE_RAW = REPO_ROOT / "examples" / "raw"
-
-
-@pytest.fixture(scope="session")
-def shared_data() -> Path:
-    if not SHARED_DATA.is_dir():
-        pytest.fail(f"the real test material is expected at {SHARED_DATA} (set VED_DATA_SHARED)")
-    return SHARED_DATA
 
 
 def write_raw_episode(

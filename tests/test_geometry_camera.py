@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
+from conftest import TEST_DATA
 from ved_data.errors import VedError
 from ved_data.geometry.camera import (
     CameraIntrinsics,
@@ -18,7 +18,7 @@ from ved_data.geometry.camera import (
     ray_grid,
 )
 
-AZURE_CALIBRATION = Path("/work/shared/data/azure_kinect_mug/calibration.json")
+AZURE_CALIBRATION = TEST_DATA / "azure_kinect_mug" / "calibration.json"
 
 
 def azure_colour_camera_at_vga() -> CameraIntrinsics:

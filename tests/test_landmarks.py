@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import json
 import re
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
+from conftest import TEST_DATA
 from ved_data.errors import VedError
 from ved_data.perception.backends import (
     MediaPipeLandmarkBackend,
@@ -32,17 +32,14 @@ from ved_data.perception.landmarks import (
     select_acting_hand,
 )
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-if not DATA.is_dir():
-    DATA = Path("/work/shared/data")
-PHOTOS = DATA / "hands_rgb"
+PHOTOS = TEST_DATA / "hands_rgb"
 IMAGE_CONFIG = HandLandmarkerConfig(num_hands=2, min_hand_detection_confidence=0.5)
 
 
 def readme_table() -> dict[str, tuple[int, list[str]]]:
-    """image -> (hands found, Tasks labels) from the table in shared/data/README.md."""
+    """image -> (hands found, Tasks labels) from the table in tests/data/hands_rgb/DETECTIONS.md."""
     rows = {}
-    for line in (DATA / "README.md").read_text().splitlines():
+    for line in (PHOTOS / "DETECTIONS.md").read_text().splitlines():
         match = re.match(r"\|\s*(\S+\.jpg)\s*\|\s*(\d+)[^|]*\|([^|]*)\|", line)
         if match:
             rows[match.group(1)] = (int(match.group(2)), re.findall(r"(Left|Right)", match.group(3)))

@@ -8,12 +8,11 @@ covers the hand, follows the forearm, and leaves the body behind it out.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import cv2
 import numpy as np
 import pytest
 
+from conftest import TEST_DATA
 from ved_data.errors import VedError
 from ved_data.perception.lifting import backproject, project, sample_landmark_depth
 from ved_data.perception.masks import (
@@ -24,9 +23,7 @@ from ved_data.perception.masks import (
     encode_masks,
 )
 
-SR305 = Path(__file__).resolve().parents[2] / "shared" / "data" / "sr305_hand_depth"
-if not SR305.is_dir():
-    SR305 = Path("/work/shared/data/sr305_hand_depth")
+SR305 = TEST_DATA / "sr305_hand_depth"
 SR305_K = (476.007, 476.007, 313.683, 242.755)          # readme.txt: f, principal point
 SR305_UNITS_PER_M = 8000.0                                 # 0.125 mm per unit
 

@@ -29,6 +29,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
+from conftest import TEST_DATA
 from ved_data.errors import VedError
 from ved_data.geometry.camera import CameraIntrinsics, deproject_depth, project_points
 from ved_data.geometry.pointcloud import (
@@ -49,7 +50,7 @@ from ved_data.geometry.voxel import (
     voxel_keys,
 )
 
-TUM_DIR = Path("/work/shared/data/rgbd_tum_desk")
+TUM_DIR = TEST_DATA / "rgbd_tum_desk"
 TUM_DEPTH_SCALE = 5000.0  # TUM RGB-D: depth value / 5000 = metres
 TUM_INTRINSICS = CameraIntrinsics(640, 480, fx=525.0, fy=525.0, cx=319.5, cy=239.5)
 # The desk lies 1.4-3.2 m from the camera, beyond the paper's crop; this box holds most of it.

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import json
 from dataclasses import replace
-from pathlib import Path
 
 import cv2
 import numpy as np
 
 from ved_data.geometry.camera import project_points
+from ved_data.perception.hand_model import default_model_path
 import pytest
 
 from ved_data.synth import (
@@ -26,7 +26,7 @@ from ved_data.synth.render import trace_hand
 from ved_data.synth.sdf_hand import build_hand_sdf
 from ved_data.synth.skeleton import HandPose, HandShape, closure_for_aperture, pinch_aperture, pose_hand
 
-MODEL_PATH = Path("/root/.cache/ved-data/models/hand_landmarker.task")
+MODEL_PATH = default_model_path()  # where scripts/setup.sh installs the bundle
 
 # A quarter-resolution camera keeps the geometry identical (same field of view) and renders fast.
 SMALL = dict(width=160, height=120, fx=150.0, fy=150.0)
