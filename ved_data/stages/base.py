@@ -3,7 +3,9 @@
 A stage never decides for itself whether to run. The runner (`ved_data.pipeline`) hashes the
 stage's name, version, parameters and the keys of the artifacts it reads into a cache key; the
 stage runs only when no completed artifact with that key exists. Bump `version` whenever a
-change to a stage's code changes its output, so old caches are not trusted.
+change to a stage's code changes its output, so old caches are not trusted: a committed fingerprint
+of each stage's code (`ved_data.stages.fingerprint`, docs/caching.md) makes a test fail until the
+change is recorded with a bump or as "output unchanged".
 """
 
 from __future__ import annotations
