@@ -8,6 +8,7 @@ unchanged are skipped, so re-running a command costs only the validation of its 
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -19,7 +20,15 @@ from ved_data.pipeline import CANONICAL_STAGES, INGEST_STAGES, EpisodeReport, Ru
 from ved_data.recipe import Recipe, load_recipe, recipe_from_dict
 from ved_data.stages import STAGES, check_recipe, stage_by_name
 from ved_data.stages.base import RunOptions
-from ved_data.workspace import Workspace, read_json, read_manifest, write_json_atomic
+from ved_data.workspace import (
+    Workspace,
+    is_dataset_dir,
+    read_json,
+    read_manifest,
+    repo_id_parts,
+    show_dataset_at,
+    write_json_atomic,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -136,11 +145,59 @@ def canonicalize(
     from ved_data.stages.export import dataset_summary  # local: export pulls in lerobot
 
     summary = dataset_summary(outcome.path)
-    dataset_path = Path(summary["path"])
+    artifact = Path(summary["path"])
+    dataset_path = show_current_dataset(ws, summary["repo_id"], artifact)
     if options.output is not None:
-        dataset_path = _publish(dataset_path, Path(options.output))
-        summary["path"] = str(dataset_path)
+        dataset_path = _publish(artifact, Path(options.output))
+    summary["artifact"] = str(artifact)
+    summary["path"] = str(dataset_path)
     return CanonicalizeResult(report, dataset_path, summary)
+
+
+def show_current_dataset(ws: Workspace, repo_id: str, artifact: Path) -> Path:
+    """Point `<workspace>/lerobot/<repo_id>` at the dataset just exported; returns that stable path.
+
+    The export artifact's own path carries its cache key, so it changes with every setting; this
+    one does not, and it is laid out like LeRobot's `HF_LEROBOT_HOME/<repo_id>` (a symlink to the
+    artifact, or a copy where the filesystem has no symlinks).
+    """
+    link = Path(os.path.abspath(ws.dataset_link(repo_id)))
+    how = show_dataset_at(link, artifact)
+    logger.debug("%s -> %s (%s)", link, artifact, how)
+    return link
+
+
+def resolve_dataset(ref: str | Path, workspace: Path) -> Path:
+    """A dataset folder from what a user typed: a path, or a repo id (`ORG/NAME`).
+
+    A repo id is looked up as `<workspace>/lerobot/<repo_id>` (what `canonicalize` prints), then in
+    LeRobot's own cache (`$HF_LEROBOT_HOME/<repo_id>`, default ~/.cache/huggingface/lerobot).
+    """
+    path = Path(ref).expanduser()
+    if is_dataset_dir(path):
+        return path
+    looked = [str(path)]
+    text = str(ref)
+    try:
+        parts = repo_id_parts(text)
+    except VedError:
+        parts = None
+    if parts is not None and not path.is_absolute():
+        candidates = [Workspace(Path(workspace)).dataset_link(text), lerobot_home().joinpath(*parts)]
+        for candidate in candidates:
+            if is_dataset_dir(candidate):
+                return candidate
+        looked += [str(c) for c in candidates]
+    raise VedError(f"no LeRobot dataset (meta/info.json) found for {text!r}; looked at {', '.join(dict.fromkeys(looked))}. "
+                   "Pass the path or repo id `ved-data canonicalize` printed")
+
+
+def lerobot_home() -> Path:
+    """LeRobot's dataset cache root, computed as lerobot does (without importing it)."""
+    if os.environ.get("HF_LEROBOT_HOME"):
+        return Path(os.environ["HF_LEROBOT_HOME"]).expanduser()
+    hf_home = os.environ.get("HF_HOME") or os.path.join(os.environ.get("XDG_CACHE_HOME", "~/.cache"), "huggingface")
+    return Path(hf_home).expanduser() / "lerobot"
 
 
 def _publish(dataset_path: Path, output: Path) -> Path:
@@ -256,13 +313,15 @@ def clean(workspace: Path, stage: str) -> list[Path]:
     for name in downstream_stages(stage):
         if name == "export":
             targets = list(ws.datasets_root.glob("*/export")) if ws.datasets_root.is_dir() else []
+            targets += [ws.lerobot_root]  # the stable paths would point at nothing
         else:
             targets = [ws.stage_root(ep, name) for ep in ws.episode_names()]
             targets += [ws.failure_file(ep, name) for ep in ws.episode_names()]
         for target in targets:
-            if target.is_dir():
+            if target.is_dir():  # rmtree unlinks the symlinks inside lerobot/, never their targets
                 shutil.rmtree(target)
                 removed.append(target)
             elif target.is_file():
                 target.unlink()
     return removed
+

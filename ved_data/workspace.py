@@ -7,10 +7,14 @@
         ...                               # the stage's files (layouts in schemas/artifacts.md)
       episodes/<episode>/<stage>.failed.json   # why the stage failed for this episode
       datasets/<name>/<stage>/<key>/      # dataset-level stages (export)
+      lerobot/<org>/<name>                # the current dataset of each repo id: a stable path
+                                          # (symlink to the export artifact's dataset/, or a copy)
 
 Artifacts are content-addressed by their cache key, so switching a parameter back (or building
 the four ablation variants from one ingest) finds the earlier result instead of recomputing it;
-`ved-data clean` drops what is no longer wanted.
+`ved-data clean` drops what is no longer wanted. Because a content-addressed path changes with
+every setting, `canonicalize` also points `lerobot/<repo_id>` at the dataset it just made: the layout
+of LeRobot's own cache (`HF_LEROBOT_HOME/<repo_id>`), so users find it where LeRobot users look.
 
 An artifact folder is trusted only if its manifest exists. Artifacts are built in a temporary
 sibling folder and renamed into place, so a crash or Ctrl-C never leaves a half-written artifact
@@ -21,6 +25,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import uuid
 from contextlib import contextmanager
@@ -28,9 +33,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
+from ved_data.errors import VedError
+
 WORKSPACE_FILE = "workspace.json"
 EPISODES_DIR = "episodes"
 DATASETS_DIR = "datasets"
+LEROBOT_DIR = "lerobot"
+LINK_INFO_SUFFIX = ".ved-data.json"
+REPO_ID_PART = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 MANIFEST_FILE = "manifest.json"
 FAILURE_SUFFIX = ".failed.json"
 TMP_MARKER = ".tmp-"
@@ -80,6 +90,15 @@ class Workspace:
     @property
     def datasets_root(self) -> Path:
         return self.root / DATASETS_DIR
+
+    @property
+    def lerobot_root(self) -> Path:
+        """Stable dataset paths by repo id, laid out like LeRobot's HF_LEROBOT_HOME."""
+        return self.root / LEROBOT_DIR
+
+    def dataset_link(self, repo_id: str) -> Path:
+        """`<workspace>/lerobot/<org>/<name>`: where the current dataset of `repo_id` is shown."""
+        return self.lerobot_root.joinpath(*repo_id_parts(repo_id))
 
     def episode_names(self) -> list[str]:
         if not self.episodes_root.is_dir():
@@ -150,3 +169,71 @@ def folder_size(folder: Path) -> int:
     if not folder.is_dir():
         return 0
     return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
+
+
+def repo_id_parts(repo_id: str) -> tuple[str, ...]:
+    """`org/name` (or `name`) split into path parts, refusing anything that could leave the folder."""
+    parts = tuple(repo_id.split("/"))
+    if not 1 <= len(parts) <= 2 or not all(REPO_ID_PART.match(part) and ".." not in part for part in parts):
+        raise VedError(f"repo id {repo_id!r} must look like ORG/NAME (letters, digits, '.', '_', '-')")
+    return parts
+
+
+def is_dataset_dir(path: Path) -> bool:
+    """A LeRobot dataset folder: it has meta/info.json."""
+    return (path / "meta" / "info.json").is_file()
+
+
+def show_dataset_at(link: Path, target: Path) -> str:
+    """Make `link` show the dataset folder `target`; returns how: "symlink" or "copy".
+
+    A relative symlink where the filesystem has them (moving the workspace keeps it valid), else a
+    copy (hard links where possible). Replaced atomically: a reader sees the old dataset or the new
+    one, never a mix. `link + ".ved-data.json"` says which artifact it shows, so an up-to-date copy
+    is not copied again.
+    """
+    link.parent.mkdir(parents=True, exist_ok=True)
+    _remove_marked(link.parent)
+    relative = os.path.relpath(target, link.parent)
+    info_path = link.with_name(link.name + LINK_INFO_SUFFIX)
+    info = {"artifact": relative}
+    if link.is_symlink() and os.readlink(link) == relative:
+        return "symlink"
+    tmp = link.with_name(f"{link.name}{TMP_MARKER}{uuid.uuid4().hex[:8]}")
+    try:
+        os.symlink(relative, tmp, target_is_directory=True)
+        how = "symlink"
+    except (OSError, NotImplementedError):
+        how = "copy"
+    if how == "copy":
+        if link.is_dir() and not link.is_symlink() and info_path.is_file() and read_json(info_path) == {**info, "how": how}:
+            return how
+        with atomic_artifact(link) as folder:
+            shutil.copytree(target, folder, dirs_exist_ok=True, copy_function=_link_or_copy)
+    else:
+        if link.is_dir() and not link.is_symlink():  # a copy made earlier (or by hand): swap it out whole
+            trash = link.with_name(f"{link.name}{TRASH_MARKER}{uuid.uuid4().hex[:8]}")
+            os.replace(link, trash)
+            os.replace(tmp, link)
+            shutil.rmtree(trash, ignore_errors=True)
+        else:
+            os.replace(tmp, link)
+    write_json_atomic(info_path, {**info, "how": how})
+    return how
+
+
+def _link_or_copy(source: str, destination: str) -> None:
+    try:
+        os.link(source, destination)
+    except OSError:
+        shutil.copy2(source, destination)
+
+
+def _remove_marked(folder: Path) -> None:
+    """Temporary or trash entries left in `folder` by an interrupted swap (not recursive)."""
+    for path in folder.iterdir():
+        if TMP_MARKER in path.name or TRASH_MARKER in path.name:
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)

@@ -107,7 +107,7 @@ def canonicalize(
     state: str = typer.Option("cer", "--state", help="observation.state: 'cer' (CER pose + width) or 'none'."),
     with_depth: bool = typer.Option(False, "--with-depth", help="Add the canonical depth as a depth video."),
     keep_original_views: bool = typer.Option(False, "--keep-original-views", help="Also store the raw RGB view."),
-    output: Optional[Path] = typer.Option(None, "--output", "-o", help="Copy the dataset here (default: inside the workspace)."),
+    output: Optional[Path] = typer.Option(None, "--output", "-o", help="Copy the dataset here (default: <workspace>/lerobot/<repo_id>)."),
     repo_id: Optional[str] = typer.Option(None, "--repo-id", help="Dataset repo id (default ved-data/<task>_<variant>_<cer>)."),
     workspace: Path = WorkspaceOpt,
     jobs: int = JobsOpt,
@@ -129,6 +129,7 @@ def canonicalize(
     _print_run_summary(result.report)
     s = result.summary
     out.print(f"dataset: {result.dataset_path}")
+    console.print(f"[dim]cached export artifact: {s['artifact']}[/dim]")
     out.print(f"repo_id: {s['repo_id']} · episodes: {s['episodes']} · frames: {s['frames']} · fps: {s['fps']}"
               + (f" · clouds subsampled to {s['num_points']} points in {s['frames_subsampled']} frame(s)" if s.get("frames_subsampled") else ""))
 

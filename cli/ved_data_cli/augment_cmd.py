@@ -8,13 +8,15 @@ from typing import Optional
 import typer
 from rich.console import Console
 
+from ved_data.workspace import DEFAULT_WORKSPACE
+
 out = Console(soft_wrap=True)
 
 
 def register(app: typer.Typer) -> None:
     @app.command()
     def augment(
-        dataset: Path = typer.Argument(..., help="A dataset exported by ved-data (folder with meta/info.json and meta/ved_data.json)."),
+        dataset: str = typer.Argument(..., help="A dataset exported by ved-data: the path `canonicalize` printed or its repo id ORG/NAME."),
         copies: int = typer.Option(1, "--copies", "-k", help="Augmented variants per recovery-eligible frame."),
         output: Path = typer.Option(..., "--output", "-o", help="Folder of the new dataset."),
         seed: int = typer.Option(0, "--seed", help="Base seed (the same seed writes the same dataset)."),
@@ -29,9 +31,11 @@ def register(app: typer.Typer) -> None:
         rgb: str = typer.Option("composite", "--rgb", help="composite (move the CER in the RGB view) | keep (leave the view)."),
         repo_id: Optional[str] = typer.Option(None, "--repo-id", help="Repo id of the new dataset (default <source>_aug<K>)."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Replace --output if it exists."),
+        workspace: Path = typer.Option(DEFAULT_WORKSPACE, "--workspace", "-w", help="Workspace to look a repo id up in."),
     ) -> None:
         """Original episodes plus K augmented variants per eligible frame (layout: ved_data/augment/materialize.py)."""
         from ved_data.augment.config import AugmentConfig
+        from ved_data.api import resolve_dataset
         from ved_data.augment.materialize import materialize_augmented
 
         config = AugmentConfig(
@@ -39,7 +43,7 @@ def register(app: typer.Typer) -> None:
             collision_distance_m=collision_distance, max_tries=max_tries, chunk_size=chunk,
         )
         summary = materialize_augmented(
-            dataset, output, copies, seed=seed, config=config, output_repo_id=repo_id,
+            resolve_dataset(dataset, workspace), output, copies, seed=seed, config=config, output_repo_id=repo_id,
             max_variants_per_episode=max_variants, rgb=rgb, overwrite=overwrite,
         )
         out.print(f"dataset: {summary.path}")

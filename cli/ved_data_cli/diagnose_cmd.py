@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.table import Table
 
 from ved_data.errors import VedError
+from ved_data.workspace import DEFAULT_WORKSPACE
 
 out = Console(soft_wrap=True)
 
@@ -32,7 +33,7 @@ def _parse_phase_pairs(text: Optional[str]) -> tuple[tuple[int, int], ...] | Non
 def register(app: typer.Typer) -> None:
     @app.command()
     def diagnose(
-        dataset: Path = typer.Argument(..., help="A dataset exported by ved-data."),
+        dataset: str = typer.Argument(..., help="A dataset exported by ved-data: the path `canonicalize` printed or its repo id ORG/NAME."),
         policy: str = typer.Option(..., "--policy", "-p", help="module:function (obs dict -> absolute action) or a LeRobot pretrained policy folder."),
         pairs: int = typer.Option(20, "--pairs", "-n", help="Cue-conflict observations per phase pair (paper N = 20)."),
         seed: int = typer.Option(0, "--seed", help="Seed of the pair sampling."),
@@ -42,8 +43,10 @@ def register(app: typer.Typer) -> None:
         rgb: str = typer.Option("composite", "--rgb", help="RGB view in the observation: composite | keep | none."),
         repo_id: Optional[str] = typer.Option(None, "--repo-id", help="Dataset repo id (default: from meta/ved_data.json)."),
         output: Optional[Path] = typer.Option(None, "--output", "-o", help="Write the full report as JSON here (e.g. efr.json)."),
+        workspace: Path = typer.Option(DEFAULT_WORKSPACE, "--workspace", "-w", help="Workspace to look a repo id up in."),
     ) -> None:
         """Build o(i→j) = scene of phase i + CER of phase j, run the policy, report EFR and the o_i / o_j sanity check."""
+        from ved_data.api import resolve_dataset
         from ved_data.diagnose import DiagnosticConfig, run_diagnostic
         from ved_data.retarget.phases import Phase
 
@@ -51,7 +54,7 @@ def register(app: typer.Typer) -> None:
             n_pairs=pairs, seed=seed, lambda_r=lambda_r, min_action_distance=min_action_distance,
             phase_pairs=_parse_phase_pairs(phase_pairs), rgb=rgb,
         )
-        report = run_diagnostic(dataset, policy, config, repo_id=repo_id)
+        report = run_diagnostic(resolve_dataset(dataset, workspace), policy, config, repo_id=repo_id)
         table = Table(
             title=f"cue-conflict diagnostic · {policy}", box=box.SIMPLE_HEAD,
             caption="i: task phase, j: CER phase; ΔG, G_E, G_T: means (m); d|o_i, d|o_j: the unconflicted sanity check",

@@ -17,10 +17,12 @@ def view(
     episode: Optional[str] = typer.Option(None, "--episode", "-e", help="Episode name or index (default: the first; for --dataset: its episode index)."),
     stage: Optional[list[str]] = typer.Option(None, "--stage", "-s", help="Only these stages (repeatable): ingest, hands, masks, frames, actions, canonical."),
     save: Optional[Path] = typer.Option(None, "--save", help="Write a .rrd file instead of spawning the viewer (the default without a display)."),
-    dataset: Optional[Path] = typer.Option(None, "--dataset", help="View an exported ved-data LeRobot dataset instead of a workspace episode."),
+    dataset: Optional[str] = typer.Option(None, "--dataset", help="View an exported ved-data LeRobot dataset instead of a workspace episode: "
+                                          "the path `canonicalize` printed or its repo id ORG/NAME."),
     workspace: Path = typer.Option(DEFAULT_WORKSPACE, "--workspace", "-w", help="Folder for stage artifacts (cache)."),
 ) -> None:
     """Look at an episode in rerun: images, landmarks, mask, gripper frame, clouds, CER, actions, phases."""
+    from ved_data.api import resolve_dataset
     from ved_data.errors import VedError
     from ved_data.view import view_dataset, view_episode
 
@@ -29,7 +31,7 @@ def view(
             raise VedError("--stage applies to workspace episodes, not to --dataset")
         if episode is not None and not episode.isdigit():
             raise VedError(f"--episode for a dataset is its episode index (0, 1, ...), got {episode!r}")
-        result = view_dataset(dataset, int(episode or 0), save=save)
+        result = view_dataset(resolve_dataset(dataset, workspace), int(episode or 0), save=save)
     else:
         result = view_episode(workspace, episode, stage, save=save)
     if result.rrd_path is not None:
