@@ -16,9 +16,17 @@ from typing import Any, Callable
 from ved_data import __version__
 from ved_data.capture import RawEpisode, discover_episodes
 from ved_data.errors import VedError
-from ved_data.pipeline import CANONICAL_STAGES, INGEST_STAGES, EpisodeReport, RunReport, run_episodes, run_stage
+from ved_data.pipeline import (
+    CANONICAL_STAGES,
+    EPISODE_STAGE_ORDER,
+    INGEST_STAGES,
+    EpisodeReport,
+    RunReport,
+    run_episodes,
+    run_stage,
+)
 from ved_data.recipe import Recipe, load_recipe, recipe_from_dict
-from ved_data.stages import STAGES, check_recipe, stage_by_name
+from ved_data.stages import check_recipe, stage_by_name
 from ved_data.stages.base import RunOptions
 from ved_data.workspace import (
     Workspace,
@@ -277,7 +285,7 @@ def expected_keys(
     from ved_data.workspace import completed_keys
 
     result: dict[str, tuple[str, list[str]]] = {}
-    for stage in (s for s in STAGES if s.per_episode):
+    for stage in EPISODE_STAGE_ORDER:
         root = ws.stage_root(episode.name, stage.name)
         existing = completed_keys(root)
         stage_options = options or latest_options(root, existing)

@@ -2,13 +2,14 @@
 
 The runner is separate from the stages (as datatrove separates executors from steps): the same
 `run_episode` serves the in-process loop and the process pool behind `--jobs`. For each episode it
-walks the stages in order; a stage whose completed artifact has the current key is skipped, any
+walks the stages in dependency order (`execution_order`); a stage whose completed artifact has the current key is skipped, any
 other is run into a temporary folder and swapped in. A `VedError` stops that episode only; it is
 recorded beside the artifacts (and shown by `ved-data status`) and the run goes on.
 """
 
 from __future__ import annotations
 
+import graphlib
 import logging
 import multiprocessing
 import os
@@ -38,6 +39,34 @@ logger = logging.getLogger(__name__)
 
 INGEST_STAGES = ("ingest", "hands", "masks", "frames", "actions")
 CANONICAL_STAGES = ("canonical",)
+
+
+def execution_order(stages: Sequence[Stage]) -> tuple[Stage, ...]:
+    """The stages sorted so that each runs after every stage in its `depends_on` (ties: declaration order).
+
+    Derived from the declared dependencies rather than trusted from the order of a tuple, so adding a
+    stage means declaring what it reads; an unknown dependency or a cycle fails at import, naming them.
+    """
+    names = [stage.name for stage in stages]
+    for stage in stages:
+        unknown = [dep for dep in stage.depends_on if dep not in names]
+        if unknown:
+            raise ValueError(f"stage {stage.name!r} depends on unknown stage(s) {', '.join(unknown)}; stages are {', '.join(names)}")
+    sorter = graphlib.TopologicalSorter({stage.name: stage.depends_on for stage in stages})
+    try:
+        sorter.prepare()
+    except graphlib.CycleError as error:
+        raise ValueError(f"stage dependencies form a cycle: {' -> '.join(error.args[1])}") from error
+    order: list[str] = []
+    while sorter.is_active():
+        ready = sorted(sorter.get_ready(), key=names.index)
+        order.extend(ready)
+        sorter.done(*ready)
+    return tuple(stages[names.index(name)] for name in order)
+
+
+#: The per-episode stages in the order a run walks them (from `depends_on`).
+EPISODE_STAGE_ORDER: tuple[Stage, ...] = tuple(s for s in execution_order(STAGES) if s.per_episode)
 
 
 @dataclass
@@ -178,14 +207,14 @@ def run_episode(
         return report
     keys: dict[str, tuple[Path, str]] = {}
     needed = _with_dependencies(stage_names)
-    for stage in (s for s in STAGES if s.per_episode and s.name in needed):
+    for stage in (s for s in EPISODE_STAGE_ORDER if s.name in needed):
         upstream = {dep: keys[dep] for dep in stage.depends_on}
         if on_stage is not None:
             on_stage(name, stage.name)
         outcome = run_stage(stage, ws, ws.stage_root(name, stage.name), recipe, options, upstream, episode, name)
         report.outcomes.append(outcome)
         if outcome.status == "failed":
-            for rest in (s for s in STAGES if s.per_episode and s.name in needed and s.name not in keys and s is not stage):
+            for rest in (s for s in EPISODE_STAGE_ORDER if s.name in needed and s.name not in keys and s is not stage):
                 report.outcomes.append(StageOutcome(rest.name, "blocked", reason=f"{stage.name} failed"))
             break
         keys[stage.name] = (outcome.path, outcome.key or "")
