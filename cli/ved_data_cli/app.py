@@ -166,16 +166,32 @@ COMMAND_MODULES = ("bench_cmd", "view_cmd", "push_cmd", "augment_cmd", "diagnose
 
 
 def _register_command_modules() -> None:
+    """Add each command module's commands; one whose imports fail is listed as "not installed, needs X".
+
+    So a missing optional dependency neither hides the command nor breaks the other commands
+    (as nerfstudio's CLI does); running it says what to install.
+    """
     import importlib
 
     for name in COMMAND_MODULES:
         try:
             module = importlib.import_module(f"ved_data_cli.{name}")
-        except ModuleNotFoundError as error:
-            if error.name == f"ved_data_cli.{name}":
-                continue
-            raise
+        except ImportError as error:
+            if isinstance(error, ModuleNotFoundError) and error.name == f"ved_data_cli.{name}":
+                continue  # the module itself is not part of this install
+            _register_unavailable(name.removesuffix("_cmd"), error)
+            continue
         module.register(app)
+
+
+def _register_unavailable(command: str, error: ImportError) -> None:
+    needs = error.name or str(error)
+
+    @app.command(command, help=f"(not installed: needs {needs})",
+                 context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
+    def unavailable() -> None:
+        raise VedError(f"`ved-data {command}` is not installed: it needs {needs!r}, which failed to import ({error}); "
+                       "re-run scripts/setup.sh or install it into .venv")
 
 
 _register_command_modules()
