@@ -10,9 +10,9 @@ Conventions kept here:
 - **Handedness.** ``"right"`` always means the person's real right hand. The legacy
   ``mediapipe.solutions.hands`` API documents that it assumes a mirrored (selfie) image, and
   the Tasks API labels the other way round on the same images (see
-  ``shared/data/README.md``). Measured here (mediapipe 1.2.3 with the 0.10.21 models), the
+  ``tests/data/hands_rgb/DETECTIONS.md``). Measured here (mediapipe 1.2.3 with the 0.10.21 models), the
   Tasks label agrees with the *geometric* chirality of the hand's own 3D world landmarks in
-  every photo of ``shared/data/hands_rgb`` and with the anatomy of un-mirrored portraits (a
+  every photo of ``tests/data/hands_rgb`` and with the anatomy of un-mirrored portraits (a
   hand whose arm runs to the image-left shoulder of a person facing the camera is labelled
   ``"Right"``): for ordinary, un-mirrored footage the Tasks label is literal. So we keep it as
   is, and swap it only for selfie-mirrored footage (``HandLandmarkerConfig.mirrored_input``).
