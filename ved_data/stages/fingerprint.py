@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import functools
 import hashlib
 import json
 import logging
@@ -170,6 +171,12 @@ def _digest(text: str) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
 
+@functools.lru_cache(maxsize=512)
+def _module_digest(source: str, drop_version_of: str | None) -> str:
+    """Hash of a module's normalised source (memoised: most stages share most modules)."""
+    return _digest(normalized_source(ast.parse(source), drop_version_of))
+
+
 # ----------------------------------------------------------------------------------- stages
 
 def discover_stages(package_root: Path = PACKAGE_ROOT) -> list[StageCode]:
@@ -233,7 +240,7 @@ def stage_fingerprint(stage: StageCode, package_root: Path = PACKAGE_ROOT) -> St
             continue
         tree = _parse(path)
         drop = stage.class_name if path == stage_path else None
-        hashes[relative] = _digest(normalized_source(tree, drop))
+        hashes[relative] = _module_digest(path.read_text(encoding="utf-8"), drop)
         module = _dotted_name(path, package_root)
         for imported in _imported_modules(tree, module, path.name == "__init__.py", package_root):
             pending.append(_module_file(imported, package_root))
