@@ -70,15 +70,15 @@ def table_metadata(path: Path) -> dict[str, str]:
 
 
 def write_masks(path: Path, masks: np.ndarray) -> None:
-    """(T, H, W) bool → the compact mask stream of `ved_data.perception.masks.encode_masks`."""
-    from ved_data.perception.masks import encode_masks
+    """(T, H, W) bool → the compact mask stream of `ved_data.perception.mask_codec.encode_masks`."""
+    from ved_data.perception.mask_codec import encode_masks
 
     path.write_bytes(encode_masks(np.asarray(masks, dtype=bool)))
 
 
 def load_masks(path: Path) -> np.ndarray:
     """Inverse of `write_masks`: (T, H, W) bool."""
-    from ved_data.perception.masks import decode_masks
+    from ved_data.perception.mask_codec import decode_masks
 
     return decode_masks(path.read_bytes())
 

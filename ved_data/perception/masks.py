@@ -36,17 +36,12 @@ bones reaches the object's face); each step below answers one of those failures:
 When the 3D landmarks are missing but 2D ones exist, the mask falls back to the dilated convex
 hull of the 2D landmarks (``MaskInfo.method == 'landmark_hull'``; no forearm).
 
-Storage (:func:`encode_masks` / :func:`decode_masks`): a ``(T, H, W)`` bool stack is bit-packed
-row-major with ``np.packbits`` and compressed with ``zlib`` (level 6) behind a 16-byte header
-(magic ``VEDM``, format version, T, H, W as little-endian uint32). Masks are large uniform
-regions, so this needs no image codec.
+Storage: :mod:`ved_data.perception.mask_codec` (re-exported here as ``encode_masks`` / ``decode_masks``).
 """
 
 from __future__ import annotations
 
 import logging
-import struct
-import zlib
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
 
@@ -57,6 +52,7 @@ from ved_data.errors import VedError
 from ved_data.perception.arm_tracing import ArmTraceConfig, trace_arm
 from ved_data.perception.depth_holes import bridge_depth_holes
 from ved_data.perception.landmarks import NUM_LANDMARKS
+from ved_data.perception.mask_codec import decode_masks, encode_masks  # noqa: F401 (re-exported)
 from ved_data.perception.lifting import HAND_JOINT_RADIUS_M, check_intrinsics, sample_landmark_depth
 from ved_data.perception.skin_model import fit_skin_model, skin_compatible, to_ycrcb
 
@@ -78,9 +74,6 @@ INDEX_TIP = 8
 WRIST_WINDOW_PX = 7
 #: Kernel (pixels) of the closing that fills colour-test holes inside the traced arm.
 ARM_CLOSING_PX = 15
-_ENCODING_MAGIC = b"VEDM"
-_ENCODING_VERSION = 1
-_HEADER = struct.Struct("<4sIIII")
 
 
 @dataclass
@@ -264,12 +257,14 @@ def _skeleton_distances(points: np.ndarray, starts: np.ndarray, ends: np.ndarray
     low = np.minimum(starts, ends).min(axis=0) - reach
     high = np.maximum(starts, ends).max(axis=0) + reach
     in_box = np.all((points >= low) & (points <= high), axis=1)
-    p = points[in_box]
-    axis = ends - starts
-    length_sq = np.maximum(np.sum(axis ** 2, axis=1), 1e-12)
-    rel = p[:, None, :] - starts[None]                                    # (n, B, 3)
+    p = points[in_box].astype(np.float32)
+    starts32 = starts.astype(np.float32)
+    axis = (ends - starts).astype(np.float32)
+    length_sq = np.maximum(np.sum(axis ** 2, axis=1), np.float32(1e-12))
+    rel = p[:, None, :] - starts32[None]                                  # (n, B, 3)
     s = np.clip(np.einsum("nbk,bk->nb", rel, axis) / length_sq, 0.0, 1.0)
-    return in_box, np.sqrt(np.sum((rel - s[..., None] * axis[None]) ** 2, axis=-1))
+    rel -= s[..., None] * axis[None]
+    return in_box, np.sqrt(np.einsum("nbk,nbk->nb", rel, rel))
 
 
 def _within(in_box: np.ndarray, distances: np.ndarray, bounds: np.ndarray, bones: np.ndarray | None = None
@@ -523,9 +518,13 @@ def _embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_ca
             # The arm may wear a sleeve: its colour is sampled on the tube's core, and a tube pixel
             # must fit the skin or that sample (the table beside a resting arm fits neither).
             arm_model = fit_skin_model(ycrcb[rows[core & arm], cols[core & arm]])
-            arm_colour = ycrcb[rows, cols]
-            arm &= (skin_compatible(arm_colour, skin_model, config.skin_max_distance) if skin_model else True) | \
-                (skin_compatible(arm_colour, arm_model, config.skin_max_distance) if arm_model else False)
+            candidates = np.flatnonzero(arm)
+            arm_colour = ycrcb[rows[candidates], cols[candidates]]
+            fits = np.zeros(candidates.size, dtype=bool) if skin_model or arm_model else np.ones(candidates.size, dtype=bool)
+            for model in (skin_model, arm_model):
+                if model is not None:
+                    fits |= skin_compatible(arm_colour, model, config.skin_max_distance)
+            arm[candidates[~fits]] = False
     hand_allowed = np.zeros(depth.shape, dtype=bool)
     hand_allowed[rows[hand], cols[hand]] = True
     region_seeds = _seed_pixels(filled, hand_allowed, landmarks_px, landmarks_cam, config)
@@ -583,33 +582,3 @@ def _object_pixels_in_margin(margin: np.ndarray, depth: np.ndarray, ycrcb: np.nd
     zone &= ~skin_compatible(ycrcb[rows, cols], skin_model, config.skin_max_distance)
     out[rows[zone], cols[zone]] = True
     return out
-
-
-# --------------------------------------------------------------------------- storage
-
-
-def encode_masks(masks: np.ndarray) -> bytes:
-    """``(T, H, W)`` bool masks -> bytes (header + zlib of ``np.packbits``; see module docstring)."""
-    masks = np.asarray(masks)
-    if masks.ndim != 3 or masks.dtype != np.bool_:
-        raise VedError(f"encode_masks: expected a (T, H, W) bool array, got {masks.dtype} {masks.shape}")
-    t, h, w = masks.shape
-    header = _HEADER.pack(_ENCODING_MAGIC, _ENCODING_VERSION, t, h, w)
-    return header + zlib.compress(np.packbits(masks, axis=None).tobytes(), 6)
-
-
-def decode_masks(data: bytes) -> np.ndarray:
-    """Inverse of :func:`encode_masks`: bytes -> ``(T, H, W)`` bool."""
-    if len(data) < _HEADER.size:
-        raise VedError(f"decode_masks: {len(data)} bytes is shorter than the {_HEADER.size}-byte header")
-    magic, version, t, h, w = _HEADER.unpack_from(data)
-    if magic != _ENCODING_MAGIC or version != _ENCODING_VERSION:
-        raise VedError(f"decode_masks: not a ved-data mask stream (magic {magic!r}, version {version})")
-    try:
-        packed = np.frombuffer(zlib.decompress(data[_HEADER.size:]), dtype=np.uint8)
-    except zlib.error as exc:
-        raise VedError(f"decode_masks: corrupt mask stream ({exc})") from exc
-    count = t * h * w
-    if packed.size != (count + 7) // 8:
-        raise VedError(f"decode_masks: {packed.size} packed bytes, expected {(count + 7) // 8} for {t}x{h}x{w}")
-    return np.unpackbits(packed, count=count).astype(bool).reshape(t, h, w)

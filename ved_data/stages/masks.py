@@ -57,7 +57,7 @@ def make_mask_backend(recipe: Recipe, episode: str):
 
 class MasksStage(Stage):
     name = "masks"
-    version = 3
+    version = 4
     depends_on = ("ingest", "hands")
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
