@@ -83,9 +83,11 @@ def test_efr_counts_strictly_positive_delta_g() -> None:
 
 
 def test_pairs_are_deterministic_same_episode_and_distinct(table) -> None:
-    first = select_pairs(table, 0, 3, n_pairs=20, seed=4)
-    assert first == select_pairs(table, 0, 3, n_pairs=20, seed=4) and first != select_pairs(table, 0, 3, n_pairs=20, seed=5)
-    assert 0 < len(first) <= 20
+    # Fewer pairs than qualify, so that the seed has a choice to make (the episode's phase 0 and
+    # phase 3 give about 20 qualifying pairs; their count moves with the perception stages).
+    first = select_pairs(table, 0, 3, n_pairs=5, seed=4)
+    assert first == select_pairs(table, 0, 3, n_pairs=5, seed=4) and first != select_pairs(table, 0, 3, n_pairs=5, seed=5)
+    assert len(first) == 5
     for pair in first:
         assert table.phase[pair.task_row] == 0 and table.phase[pair.embodiment_row] == 3
         assert table.episode[pair.task_row] == table.episode[pair.embodiment_row]
