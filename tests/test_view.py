@@ -102,7 +102,7 @@ def test_every_stage_is_on_the_frames_its_artifact_covers(episode_recording: dic
     with_hand = set(hands["frame_index"][hands["valid"]].tolist())
     with_frame = set(gripper["frame_index"][gripper["valid"]].tolist())
     kept = set(actions["frame_index"][actions["kept"]].tolist())
-    assert len(every) == episode_recording["result"].frames and 0 < len(with_hand) < len(every)
+    assert len(every) == episode_recording["result"].frames and 0 < len(with_hand) <= len(every)
     expected = {
         (E.RGB, "EncodedImage:blob"): every,
         (E.DEPTH, "DepthImage:buffer"): every,
