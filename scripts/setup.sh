@@ -3,6 +3,9 @@
 #   1. Debian packages open3d / video encoding need (skipped when present),
 #   2. the Python 3.12 environment from uv.lock into .venv (uv's cache makes a re-run or a fresh
 #      clone take seconds; a stamp keyed on the dependency files skips even that when unchanged),
+#      with its bytecode compiled once here: where PYTHONDONTWRITEBYTECODE is set (as on CI and
+#      in many containers) every `import lerobot` would otherwise compile torch and lerobot anew,
+#      in every command and every worker (see docs/throughput.md),
 #   3. the MediaPipe hand-landmarker bundle (built from the official mediapipe 0.10.21 wheel, sha256-checked),
 #   4. the main job on examples/raw (skip with --no-example).
 set -euo pipefail
@@ -42,13 +45,14 @@ if ! "$PY" -m uv --version >/dev/null 2>&1; then
   log "installing uv"
   "$PY" -m pip install -q "uv>=0.13,<0.14"
 fi
-STAMP_KEY=$(cat pyproject.toml uv.lock .python-version | sha256sum | cut -c1-16)
+# "bytecode" in the key: environments synced before bytecode was compiled here are synced once more.
+STAMP_KEY=$( (cat pyproject.toml uv.lock .python-version; echo bytecode) | sha256sum | cut -c1-16)
 if [ -f .venv/.ved-data-stamp ] && [ "$(cat .venv/.ved-data-stamp)" = "$STAMP_KEY" ] && [ -x .venv/bin/ved-data ]; then
   log "environment up to date (.venv, key $STAMP_KEY)"
 else
   log "syncing .venv from uv.lock (key $STAMP_KEY; uv's cache makes this fast after the first time)"
   start=$(date +%s)
-  "$PY" -m uv sync --frozen --python "$PY" --quiet
+  "$PY" -m uv sync --frozen --python "$PY" --quiet --compile-bytecode
   echo "$STAMP_KEY" > .venv/.ved-data-stamp
   log "environment ready in $(( $(date +%s) - start )) s"
 fi

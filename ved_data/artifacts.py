@@ -1,28 +1,34 @@
 """Paired write/load helpers for every stage artifact, so file names and layouts live in one place.
 
 Tables are Parquet (pyarrow); fixed-width vectors are stored as fixed-size-list columns so that
-one row is one frame. Masks and clouds are compact binary (`.npz` of packed bits / ragged arrays).
+one row is one frame. Masks are a compact binary stream of packed bits; clouds and canonical views are folders of raw
+arrays written one frame at a time and read back memory-mapped, so no stage holds a whole
+episode's frames at once.
 `schemas/artifacts.md` documents every file.
 """
 
 from __future__ import annotations
 
-import io
 import json
+import zlib
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from ved_data.errors import VedError
+
 FRAMES_TABLE = "frames.parquet"
 LANDMARKS_TABLE = "landmarks.parquet"
 MASKS_FILE = "masks.bin"
 GRIPPER_TABLE = "gripper_frames.parquet"
 ACTIONS_TABLE = "actions.parquet"
-CLOUDS_FILE = "clouds.npz"
+CLOUDS_FILE = "clouds"  # a folder: see `CloudWriter`
 CAPTURE_COPY = "capture.json"
-VIEWS_FILE = "views.npz"
+VIEWS_FILE = "views"  # a folder: see `ViewWriter`
+MASK_FRAMES_TABLE = "mask_frames.parquet"  # optional, from the masks stage: frame_index, mask_trusted
 
 
 def _column(values: np.ndarray) -> pa.Array:
@@ -82,31 +88,240 @@ def load_masks(path: Path) -> np.ndarray:
     return decode_masks(path.read_bytes())
 
 
+def iter_masks(path: Path) -> Iterator[np.ndarray]:
+    """The frames of a mask stream (`write_masks`) one (H, W) bool at a time, decompressed as they
+    are needed: a long episode's masks never sit in memory together."""
+    from ved_data.perception.masks import _ENCODING_MAGIC, _ENCODING_VERSION, _HEADER, decode_masks
+
+    with open(path, "rb") as stream:
+        header = stream.read(_HEADER.size)
+        if len(header) < _HEADER.size:
+            decode_masks(header)  # raises the format's own error
+        magic, version, count, height, width = _HEADER.unpack(header)
+        if magic != _ENCODING_MAGIC or version != _ENCODING_VERSION:
+            decode_masks(header)
+        bits = height * width
+        inflate = zlib.decompressobj()
+        pending = bytearray()
+        consumed_bits = 0  # bits of `pending`'s first byte already handed out
+        for _ in range(count):
+            need = (consumed_bits + bits + 7) // 8
+            while len(pending) < need:
+                chunk = stream.read(_MASK_READ_BYTES)
+                if not chunk:
+                    pending += inflate.flush()
+                    if len(pending) < need:
+                        raise VedError(f"{path}: mask stream ends before frame {_ + 1} of {count}")
+                    break
+                pending += inflate.decompress(chunk)
+            unpacked = np.unpackbits(np.frombuffer(bytes(pending[:need]), dtype=np.uint8))
+            yield unpacked[consumed_bits:consumed_bits + bits].astype(bool).reshape(height, width)
+            end_bit = consumed_bits + bits
+            del pending[: end_bit // 8]
+            consumed_bits = end_bit % 8
+
+
+_MASK_READ_BYTES = 1 << 20
+
+
+class CloudWriter:
+    """Per-frame clouds appended to a folder as they are made: `points.f32` (ΣN, 6) float32 xyz+rgb
+    and `labels.u8` (ΣN,) uint8, raw little-endian; `index.npz` (`frame_index`, `offsets` (T+1,))
+    is written by `close`, so frame t is rows offsets[t]:offsets[t+1]."""
+
+    def __init__(self, folder: Path):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self._points = open(self.folder / "points.f32", "wb")
+        self._labels = open(self.folder / "labels.u8", "wb")
+        self._frame_index: list[int] = []
+        self._offsets = [0]
+
+    def add(self, frame_index: int, points: np.ndarray, labels: np.ndarray) -> None:
+        points = np.ascontiguousarray(points, dtype="<f4")
+        labels = np.ascontiguousarray(labels, dtype=np.uint8)
+        if points.ndim != 2 or points.shape[1] != 6 or len(labels) != len(points):
+            raise VedError(f"frame {frame_index}: cloud must be (N, 6) with N labels, got {points.shape} and {labels.shape}")
+        self._points.write(points.tobytes())
+        self._labels.write(labels.tobytes())
+        self._frame_index.append(int(frame_index))
+        self._offsets.append(self._offsets[-1] + len(points))
+
+    def close(self) -> None:
+        self._points.close()
+        self._labels.close()
+        np.savez(self.folder / "index.npz", frame_index=np.asarray(self._frame_index, dtype=np.int64),
+                 offsets=np.asarray(self._offsets, dtype=np.int64))
+
+    def __enter__(self) -> "CloudWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 def write_clouds(path: Path, frame_index: np.ndarray, clouds: list[np.ndarray], labels: list[np.ndarray]) -> None:
-    """Ragged per-frame clouds → one `.npz`: `points` (ΣN, 6) float32 xyz+rgb, `labels` (ΣN,) uint8,
-    `offsets` (T+1,) int64 so that frame t is `points[offsets[t]:offsets[t+1]]`."""
-    counts = np.asarray([len(c) for c in clouds], dtype=np.int64)
-    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    points = np.concatenate(clouds, axis=0).astype(np.float32) if clouds else np.zeros((0, 6), np.float32)
-    label = np.concatenate(labels).astype(np.uint8) if labels else np.zeros((0,), np.uint8)
-    buffer = io.BytesIO()
-    np.savez(buffer, frame_index=np.asarray(frame_index, dtype=np.int64), points=points, labels=label, offsets=offsets)
-    path.write_bytes(buffer.getvalue())
+    """All of an episode's clouds at once (tests, tools); the canonical stage streams a `CloudWriter`."""
+    with CloudWriter(path) as writer:
+        for index, cloud, label in zip(frame_index, clouds, labels):
+            writer.add(int(index), cloud, label)
+
+
+def _raw_array(path: Path, dtype: str, rows: int, shape: tuple[int, ...] = ()) -> np.ndarray:
+    if rows == 0:
+        return np.zeros((0, *shape), dtype=dtype)
+    return np.memmap(path, dtype=dtype, mode="r", shape=(rows, *shape))
 
 
 class CloudSequence:
-    """Read-side view of a clouds file: `len()`, and `[t]` → (points (N,6), labels (N,))."""
+    """Read-side view of a clouds folder: `len()`, and `[t]` → (points (N,6), labels (N,)), read
+    from memory-mapped files (only the frames asked for are paged in)."""
 
     def __init__(self, path: Path):
-        with np.load(path) as data:
+        with np.load(Path(path) / "index.npz") as data:
             self.frame_index = data["frame_index"]
-            self.points = data["points"]
-            self.labels = data["labels"]
             self.offsets = data["offsets"]
+        total = int(self.offsets[-1])
+        self.points = _raw_array(Path(path) / "points.f32", "<f4", total, (6,))
+        self.labels = _raw_array(Path(path) / "labels.u8", "u1", total)
 
     def __len__(self) -> int:
         return len(self.frame_index)
 
     def __getitem__(self, t: int) -> tuple[np.ndarray, np.ndarray]:
         lo, hi = self.offsets[t], self.offsets[t + 1]
-        return self.points[lo:hi], self.labels[lo:hi]
+        return np.asarray(self.points[lo:hi]), np.asarray(self.labels[lo:hi])
+
+
+def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
+    """(H, W) metres → uint16 millimetres, rounded, clipped to the uint16 range (0 stays 0)."""
+    return np.round(depth_m * MM_PER_M).clip(0, np.iinfo(np.uint16).max).astype(np.uint16)
+
+
+MM_PER_M = 1000.0
+
+
+def _changed_box(image: np.ndarray, base: np.ndarray) -> tuple[int, int, int, int]:
+    """(top, left, bottom, right), bottom/right exclusive, of the pixels where `image` != `base`; empty box if none."""
+    changed = image != base
+    if changed.ndim == 3:
+        changed = changed.any(axis=2)
+    rows, cols = np.flatnonzero(changed.any(axis=1)), np.flatnonzero(changed.any(axis=0))
+    if len(rows) == 0:
+        return 0, 0, 0, 0
+    return int(rows[0]), int(cols[0]), int(rows[-1]) + 1, int(cols[-1]) + 1
+
+
+class _PatchStream:
+    """Raw patches of one view kind appended to one file, with their boxes and offsets."""
+
+    def __init__(self, path: Path, dtype: str):
+        self.file = open(path, "wb")
+        self.dtype = dtype
+        self.boxes: list[tuple[int, int, int, int]] = []
+        self.offsets = [0]
+
+    def add(self, image: np.ndarray, base: np.ndarray) -> None:
+        top, left, bottom, right = _changed_box(image, base)
+        patch = np.ascontiguousarray(image[top:bottom, left:right], dtype=self.dtype)
+        self.file.write(patch.tobytes())
+        self.boxes.append((top, left, bottom, right))
+        self.offsets.append(self.offsets[-1] + patch.size)
+
+
+class ViewWriter:
+    """The canonical views of an episode, stored as what differs from the raw frames they came from.
+
+    A canonical view equals its raw colour frame except where the embodiment was filled and the CER
+    drawn, so each view is stored as the box around its changed pixels (`patches.u8`, raw) and
+    read back as "decode the raw frame, paste the patch": writing costs next to nothing, reading
+    one PNG decode, and the raw data are never modified. The depth view (only with --with-depth)
+    is stored alike against the raw depth in millimetres (`depth_patches.u16`). `index.npz` holds
+    frame_index, the raw colour and depth paths, the boxes, the offsets and the depth scale.
+    """
+
+    def __init__(self, folder: Path, depth_scale: float, with_depth: bool):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.depth_scale = float(depth_scale)
+        self.color = _PatchStream(self.folder / "patches.u8", "u1")
+        self.depth = _PatchStream(self.folder / "depth_patches.u16", "<u2") if with_depth else None
+        self.frame_index: list[int] = []
+        self.color_paths: list[str] = []
+        self.depth_paths: list[str] = []
+
+    def add(self, frame_index: int, color_path: Path, depth_path: Path, view: np.ndarray, raw_color: np.ndarray,
+            depth_view_mm: np.ndarray | None = None, raw_depth_mm: np.ndarray | None = None) -> None:
+        self.color.add(view, raw_color)
+        if self.depth is not None:
+            if depth_view_mm is None or raw_depth_mm is None:
+                raise VedError(f"frame {frame_index}: the depth view was asked for but not given")
+            self.depth.add(depth_view_mm, raw_depth_mm)
+        self.frame_index.append(int(frame_index))
+        self.color_paths.append(str(color_path))
+        self.depth_paths.append(str(depth_path))
+
+    def close(self) -> None:
+        arrays: dict[str, np.ndarray] = {
+            "frame_index": np.asarray(self.frame_index, dtype=np.int64),
+            "color_path": np.asarray(self.color_paths, dtype=str),
+            "depth_path": np.asarray(self.depth_paths, dtype=str),
+            "depth_scale": np.asarray(self.depth_scale),
+        }
+        for name, stream in (("color", self.color), ("depth", self.depth)):
+            if stream is not None:
+                stream.file.close()
+                arrays[f"{name}_boxes"] = np.asarray(stream.boxes, dtype=np.int32).reshape(-1, 4)
+                arrays[f"{name}_offsets"] = np.asarray(stream.offsets, dtype=np.int64)
+        np.savez(self.folder / "index.npz", **arrays)
+
+    def __enter__(self) -> "ViewWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class ViewSequence:
+    """Read-side view of a views folder: `len()`, `[k]` → (H, W, 3) uint8 RGB canonical view of the
+    k-th kept frame, `depth_mm(k)` → (H, W) uint16 canonical depth (only if it was stored)."""
+
+    def __init__(self, path: Path):
+        self.folder = Path(path)
+        with np.load(self.folder / "index.npz") as data:
+            index = {name: data[name] for name in data.files}
+        self.frame_index = index["frame_index"]
+        self.color_paths, self.depth_paths = index["color_path"], index["depth_path"]
+        self.depth_scale = float(index["depth_scale"])
+        self._color = (index["color_boxes"], index["color_offsets"],
+                       _raw_array(self.folder / "patches.u8", "u1", int(index["color_offsets"][-1])))
+        self.has_depth = "depth_boxes" in index
+        if self.has_depth:
+            self._depth = (index["depth_boxes"], index["depth_offsets"],
+                           _raw_array(self.folder / "depth_patches.u16", "<u2", int(index["depth_offsets"][-1])))
+
+    def __len__(self) -> int:
+        return len(self.frame_index)
+
+    @staticmethod
+    def _paste(base: np.ndarray, stream: tuple[np.ndarray, np.ndarray, np.ndarray], k: int) -> np.ndarray:
+        boxes, offsets, data = stream
+        top, left, bottom, right = (int(v) for v in boxes[k])
+        if bottom > top and right > left:
+            patch = np.asarray(data[offsets[k]:offsets[k + 1]])
+            base[top:bottom, left:right] = patch.reshape(bottom - top, right - left, *base.shape[2:])
+        return base
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        from ved_data.capture import read_color
+
+        return self._paste(read_color(Path(self.color_paths[k]), int(self.frame_index[k])), self._color, k)
+
+    def depth_mm(self, k: int) -> np.ndarray:
+        from ved_data.capture import read_depth_raw
+
+        if not self.has_depth:
+            raise VedError(f"{self.folder}: no canonical depth view was stored (canonicalize with --with-depth)")
+        raw = read_depth_raw(Path(self.depth_paths[k]), int(self.frame_index[k]))
+        base = depth_to_mm(raw.astype(np.float32) * np.float32(self.depth_scale))
+        return self._paste(base, self._depth, k)

@@ -3,13 +3,11 @@
 Image policies (ACT, diffusion) never see the point cloud, so they would still learn from the
 human hand unless the image is canonicalized too. Masked pixels are filled with the episode's
 background where another frame saw it (per-pixel median over the frames in which the pixel was not
-masked: the camera is static), else inpainted; then the CER's points are projected and drawn with
+masked and whose mask is trusted: the camera is static), else inpainted; then the CER's points are projected and drawn with
 a z-buffer against the scene depth, so that the scene in front of the CER still hides it.
 """
 
 from __future__ import annotations
-
-import warnings
 
 import cv2
 import numpy as np
@@ -20,29 +18,56 @@ CER_RGB = (0, 0, 0)
 INPAINT_RADIUS_PX = 5
 
 
-def masked_median(frames: np.ndarray, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-pixel median over the frames in which the pixel is not masked.
+def masked_median(
+    frames: np.ndarray, masks: np.ndarray, trusted: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel median over the frames in which the pixel is a trusted, unmasked sample.
+
+    A frame contributes a pixel only where its mask is False *and* the frame's mask is trusted as a
+    whole (`trusted[t]`): an untrusted mask may have missed part of the hand, so none of that frame's
+    pixels can be vouched for as background. Where no frame offers a sample, `seen` is False and
+    the caller inpaints (see `fill_embodiment`).
+
+    Same values as `np.nanmedian` over the samples (mean of the two middle values for an even
+    count), computed by one sort per pixel of a sentinel-padded stack instead: `np.nanmedian`
+    over a (T, H, W, 3) stack was the canonical stage's largest cost.
 
     Args:
         frames: (T, H, W) or (T, H, W, C) values (colour or depth).
         masks: (T, H, W) bool, True on the embodiment.
+        trusted: (T,) bool, which frames' masks may be trusted (default: all).
 
     Returns:
         median (H, W[, C]) float32 (0 where never seen), and seen (H, W) bool.
     """
     if frames.shape[:3] != masks.shape:
         raise ValueError(f"frames (T,H,W[,C]) and masks (T,H,W) must agree, got {frames.shape} and {masks.shape}")
-    stack = frames.astype(np.float32)
-    stack[masks] = np.nan
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pixels: handled by `seen`
-        median = np.nanmedian(stack, axis=0)
-    return np.nan_to_num(median, nan=0.0), ~np.all(masks, axis=0)
+    count = len(frames)
+    trusted = np.ones(count, dtype=bool) if trusted is None else np.asarray(trusted, dtype=bool)
+    if trusted.shape != (count,):
+        raise ValueError(f"trusted must be ({count},) bool, got shape {trusted.shape}")
+    usable = ~masks & trusted[:, None, None]  # (T, H, W)
+    image_shape = frames.shape[1:]
+    channels = int(np.prod(image_shape[2:], dtype=np.int64))
+    # (pixels*channels, T) with unusable samples at +inf, so that sorting puts the samples first.
+    stack = frames.reshape(count, -1, channels).astype(np.float32)
+    stack[~usable.reshape(count, -1)] = np.inf
+    stack = np.ascontiguousarray(stack.transpose(1, 2, 0)).reshape(-1, count)
+    stack.sort(axis=1)
+    samples = np.repeat(usable.reshape(count, -1).sum(axis=0), channels)
+    low = np.take_along_axis(stack, np.maximum(samples - 1, 0)[:, None] // 2, axis=1)[:, 0]
+    high = np.take_along_axis(stack, (samples // 2)[:, None], axis=1)[:, 0]
+    median = np.where(samples > 0, (low + high) / np.float32(2), np.float32(0)).astype(np.float32)
+    seen = usable.any(axis=0)
+    return median.reshape(image_shape), seen
 
 
-def episode_background(colors: np.ndarray, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(H, W, 3) uint8 background colour and (H, W) seen mask from (T, H, W, 3) colours and masks."""
-    median, seen = masked_median(colors, masks)
+def episode_background(
+    colors: np.ndarray, masks: np.ndarray, trusted: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W, 3) uint8 background colour and (H, W) seen mask from (T, H, W, 3) colours and masks
+    (only trusted, unmasked samples count; see `masked_median`)."""
+    median, seen = masked_median(colors, masks, trusted)
     return median.round().clip(0, 255).astype(np.uint8), seen
 
 

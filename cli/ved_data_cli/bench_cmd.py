@@ -1,4 +1,4 @@
-"""`ved-data bench hands|retarget|canonical|augment`: print benchmark figures (and JSON with --json)."""
+"""`ved-data bench hands|retarget|canonical|pipeline|jobs|augment`: print benchmark figures (and JSON with --json)."""
 
 from __future__ import annotations
 
@@ -71,6 +71,21 @@ def canonical(
     from ved_data.bench.canonical import bench_canonical
 
     _show("bench canonical", bench_canonical(raw, frames), as_json)
+
+
+@bench_app.command("pipeline")
+def pipeline(
+    seconds: float = typer.Option(10.0, help="Length of each generated episode (the issue's figure: 10 s)."),
+    fps: float = typer.Option(30.0, help="Frame rate of the generated episodes."),
+    resolution: list[str] = typer.Option(["640x480", "1280x720"], "--resolution", help="WxH to run (repeatable)."),
+    cache: Optional[Path] = typer.Option(None, help="Folder caching the rendered episodes (default ~/.cache/ved-data/bench-episodes)."),
+    as_json: bool = JsonOpt,
+) -> None:
+    """ingest + canonicalize end to end per resolution: per-stage ms/frame, frames/s, fixed cost, peak RSS, floor."""
+    from ved_data.bench.pipeline import DEFAULT_CACHE, bench_pipeline
+
+    sizes = [tuple(int(v) for v in r.lower().split("x")) for r in resolution]
+    _show("bench pipeline", bench_pipeline(seconds, fps, sizes, cache or DEFAULT_CACHE), as_json)
 
 
 @bench_app.command("jobs")

@@ -25,7 +25,8 @@ from ved_data.geometry.voxel import (
     PAPER_WORKSPACE,
     PointCloudError,
     WorkspaceBox,
-    voxel_average_frame,
+    rgb_lanes,
+    voxel_average_pixels,
 )
 
 logger = logging.getLogger(__name__)
@@ -147,9 +148,66 @@ def canonical_scene_cloud(
         rgb: (M, 3) float32 mean colour per voxel in [0, 1].
     """
     _check_frame(color, depth_m, intrinsics, mask_remove)
-    x, y, z, keep = _deproject_frame(depth_m, intrinsics, mask_remove, workspace)
-    xyz_voxel, rgb_voxel = voxel_average_frame(x, y, z, keep, color.reshape(-1, 3), voxel_size, workspace)
+    index = _depth_candidates(depth_m, mask_remove, workspace)
+    x, y, z = _deproject_pixels(depth_m, intrinsics, index)
+    lo, hi = workspace.min_array, workspace.max_array
+    inside = x >= lo[0]
+    inside &= x <= hi[0]
+    inside &= y >= lo[1]
+    inside &= y <= hi[1]
+    lanes = rgb_lanes(color)[index]
+    xyz_voxel, rgb_voxel = voxel_average_pixels(x, y, z, inside, lanes, voxel_size, workspace)
     return xyz_voxel.astype(np.float32), (rgb_voxel / COLOR_SCALE).astype(np.float32)
+
+
+def _float32_at_least(bound: float) -> np.float32:
+    """The smallest float32 >= bound: `d >= it` on float32 d is exactly `float(d) >= bound`."""
+    value = np.float32(bound)
+    return value if float(value) >= bound else np.nextafter(value, np.float32(np.inf))
+
+
+def _float32_at_most(bound: float) -> np.float32:
+    """The largest float32 <= bound."""
+    value = np.float32(bound)
+    return value if float(value) <= bound else np.nextafter(value, np.float32(-np.inf))
+
+
+def _depth_candidates(depth_m: np.ndarray, mask_remove: np.ndarray | None, workspace: WorkspaceBox) -> np.ndarray:
+    """(N,) row-major indices of the pixels with a depth reading inside the box's z range, not masked.
+
+    The crop on z needs no deprojection, so it runs first, on the float32 depth (thresholds
+    rounded so that the comparison is exact in float64): every later pass touches only these pixels.
+    """
+    lo, hi = workspace.min_array, workspace.max_array
+    depth = depth_m.reshape(-1)
+    if depth.dtype != np.float32:
+        if depth.dtype != np.float64:
+            depth = depth.astype(np.float64)
+        keep = (depth >= lo[2]) & (depth <= hi[2])
+    else:
+        keep = depth >= _float32_at_least(lo[2])
+        keep &= depth <= _float32_at_most(hi[2])
+    if lo[2] <= 0:
+        keep &= depth > 0  # 0 = no reading (NaN already fails every comparison)
+    if mask_remove is not None:
+        keep &= ~mask_remove.reshape(-1)
+    return np.flatnonzero(keep)
+
+
+def _deproject_pixels(
+    depth_m: np.ndarray, intrinsics: CameraIntrinsics, index: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """x, y, z (N,) float64 of the pixels `index` (Open3D's arithmetic without distortion)."""
+    z = depth_m.reshape(-1)[index].astype(np.float64)
+    if intrinsics.has_distortion:
+        ray_x, ray_y = ray_grid(intrinsics)
+        return ray_x.reshape(-1)[index] * z, ray_y.reshape(-1)[index] * z, z
+    u_offset, v_offset = centered_pixel_offsets(intrinsics)
+    x = u_offset[index] * z
+    x /= intrinsics.fx
+    y = v_offset[index] * z
+    y /= intrinsics.fy
+    return x, y, z
 
 
 def open3d_scene_cloud(

@@ -7,10 +7,11 @@ that a static surface falls into the same voxels in every frame of an episode an
 later lines up with the scene's grid. Each occupied voxel becomes one point: the mean position
 and the mean colour of the points inside it, which is what Open3D returns as well.
 
-Implementation: integer voxel keys → one linear key per point → one argsort → a voxel id per
-point → `np.bincount` sums per voxel (several times faster than `np.unique` or a 2-D `reduceat`).
-Output rows are sorted by voxel key (x index major, then y, then z), so results are
-deterministic and comparable across runs.
+Implementation: integer voxel keys → one linear key per point → a voxel id per point →
+`np.bincount` sums per voxel. Whole RGB-D frames (`voxel_average_pixels`) first sum runs of
+neighbouring pixels that share a voxel and number the voxels through a grid-sized scratch table,
+so no sort or hash touches every point. Output rows are sorted by voxel key (x index major, then
+y, then z), so results are deterministic and comparable across runs.
 
 The workspace box lives here too because it is both the crop and the grid's anchor.
 """
@@ -21,7 +22,6 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-import pandas as pd
 
 from ved_data.errors import VedError
 
@@ -143,13 +143,10 @@ def _voxel_group_ids(
     linear = ((index[0] - lows[0]) * dims[1] + (index[1] - lows[1])) * dims[2] + (index[2] - lows[2])
     n_cells = dims[0] * dims[1] * dims[2]
     linear = linear.astype(np.int32 if n_cells <= _INT32_KEY_LIMIT else np.int64)
-    # Hash the keys (pandas' factorize: O(N), measured ~1.6x faster than argsort on 300k keys),
-    # then number the M distinct keys in sorted order so the output is key-sorted and
-    # independent of the input's point order.
-    codes, uniques = pd.factorize(linear, sort=False)
-    rank = np.empty(len(uniques), dtype=np.intp)
-    rank[np.argsort(uniques)] = np.arange(len(uniques))
-    return rank[codes], len(uniques)
+    # np.unique numbers the distinct keys in sorted order, so the output is key-sorted and
+    # independent of the input's point order (whole frames take `voxel_average_pixels` instead).
+    uniques, group = np.unique(linear, return_inverse=True)
+    return group.reshape(-1), len(uniques)
 
 
 def voxel_average_columns(
@@ -194,67 +191,139 @@ def voxel_average_columns(
 # the 51-bit total fits float64's 53-bit mantissa exactly. Busier voxels fall back to 3 bincounts.
 _RGB_PACK_BITS = 17
 _RGB_PACK_MAX_POINTS = (2**_RGB_PACK_BITS - 1) // 255
+# `rgb_lanes` holds each channel in a 16-bit lane of one uint64: a run's lane sums stay exact
+# (no carry into the next lane) while the run has at most this many points.
+_LANE_BITS = 16
+_LANE_MAX_POINTS = (2**_LANE_BITS - 1) // 255
+# A scratch table with one int32 slot per cell of the workspace grid (32 MB for the paper's
+# 200 x 200 x 200 cells), reused across frames: numbering a frame's voxels through it is two
+# scatters and two gathers, with no sort or hash over the points.
+_cell_table: dict[int, np.ndarray] = {}
 
 
-def voxel_average_frame(
+def _cell_scratch(n_cells: int) -> np.ndarray:
+    table = _cell_table.get(n_cells)
+    if table is None:
+        _cell_table.clear()
+        table = _cell_table[n_cells] = np.empty(n_cells, dtype=np.int32)
+    return table
+
+
+def rgb_lanes(color: np.ndarray) -> np.ndarray:
+    """(H*W,) uint64: each pixel's r, g, b (and 255) in 16-bit lanes, so that one integer sum adds
+    all three channels (see `voxel_average_pixels`). (H, W, 3) uint8 in, OpenCV does the widening."""
+    import cv2
+
+    rgba = cv2.cvtColor(np.ascontiguousarray(color), cv2.COLOR_RGB2RGBA)
+    return rgba.astype(np.uint16).reshape(-1).view(np.uint64)
+
+
+def grid_cells(voxel_size: float, workspace: WorkspaceBox) -> list[int]:
+    """Voxels along x, y, z of the workspace grid (the max face included)."""
+    return [int(np.floor((hi - lo) / voxel_size + FACE_SNAP_VOXELS)) + 1
+            for lo, hi in zip(workspace.min_array, workspace.max_array)]
+
+
+def _cell_index(coordinate: np.ndarray, voxel_size: float, origin: float) -> np.ndarray:
+    """(N,) int32 voxel index along one axis of points inside the box (>= origin).
+
+    floor((p - origin) / voxel + FACE_SNAP_VOXELS) written as p * (1/voxel) + const and
+    truncated: the two forms differ by ~1e-13 voxel, far inside the 1e-9 face nudge, and for
+    points in the box the value is positive, so truncation is the floor. Values of points outside
+    the box are meaningless (NaN included) and replaced by the caller.
+    """
+    scaled = coordinate * (1.0 / voxel_size)
+    scaled += FACE_SNAP_VOXELS - origin / voxel_size
+    with np.errstate(invalid="ignore"):
+        return scaled.astype(np.int32)
+
+
+def voxel_average_pixels(
     x: np.ndarray,
     y: np.ndarray,
     z: np.ndarray,
-    keep: np.ndarray,
-    rgb_u8: np.ndarray,
+    inside: np.ndarray,
+    lanes: np.ndarray,
     voxel_size: float,
     workspace: WorkspaceBox,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Voxel means of a whole RGB-D frame's points without first gathering the kept ones.
+    """Voxel means of a frame's points given in pixel (row-major) order: the fast path of the RGB-D cloud.
 
-    The fast path of `canonical_scene_cloud`: keys are computed for every pixel on the fixed grid of
-    the workspace box (so no per-frame min/max), dropped pixels get one sentinel key, and all
-    sums run over the full arrays; the three 8-bit colour channels are summed in one pass
-    (`_RGB_PACK_BITS`). Same voxels and means as `voxel_average_columns` on the kept points.
+    Neighbouring pixels mostly fall into the same voxel, so runs of equal voxel keys are summed
+    first (differences of cumulative sums at run ends: sequential passes), and only the runs —
+    a few times fewer than the points — are numbered per voxel (through a grid-sized scratch table)
+    and summed with `np.bincount`. Same voxels and means as `voxel_average_columns` on the inside
+    points (means to ~1e-11 m: the cumulative sums round differently).
 
     Args:
-        x, y, z: (P,) coordinates of every pixel, metres (float64).
-        keep: (P,) bool, the pixels that count (valid depth, not masked, inside `workspace`).
-        rgb_u8: (P, 3) uint8 colours.
+        x, y, z: (N,) float64 coordinates, metres, in pixel order.
+        inside: (N,) bool, the points that count (in the workspace box); the others are skipped.
+        lanes: (N,) uint64 colours from `rgb_lanes`.
         voxel_size: voxel edge, metres; the grid is anchored at `workspace.min`.
 
     Returns:
         xyz: (M, 3) float64 mean position per voxel, sorted by voxel key; rgb: (M, 3) float64 in [0, 255].
     """
-    origin = _check_voxel_args(voxel_size, workspace.min_array)
-    if not keep.any():
+    _check_voxel_args(voxel_size, workspace.min_array)
+    cells = grid_cells(voxel_size, workspace)
+    n_cells = cells[0] * cells[1] * cells[2]
+    if n_cells >= _INT32_KEY_LIMIT:
+        raise PointCloudError(f"the workspace holds {n_cells} voxels of {voxel_size} m, more than this grid handles")
+    origin = workspace.min_array
+    if not inside.any():
         return np.zeros((0, 3)), np.zeros((0, 3))
-    cells = [int(np.floor((hi - lo) / voxel_size + FACE_SNAP_VOXELS)) + 1 for lo, hi in zip(origin, workspace.max_array)]
-    index = [_axis_index(c, voxel_size, float(o)) for c, o in zip((x, y, z), origin)]
-    linear = index[0]  # (ix * ny + iy) * nz + iz, in place: these buffers are not needed again
-    linear *= cells[1]
-    linear += index[1]
-    linear *= cells[2]
-    linear += index[2]
-    linear[~keep] = -1.0  # one sentinel key for every dropped pixel (NaN depth included)
-    linear = linear.astype(np.int32 if cells[0] * cells[1] * cells[2] <= _INT32_KEY_LIMIT else np.int64)
-    codes, uniques = pd.factorize(linear, sort=False)
-    rank = np.empty(len(uniques), dtype=np.intp)
-    rank[np.argsort(uniques)] = np.arange(len(uniques))
-    group = rank[codes]
-    n_bins = len(uniques)
-    first = 1 if (~keep).any() else 0  # the sentinel, when present, sorts first
-    counts = np.bincount(group, minlength=n_bins).astype(np.float64)[first:]
+    key = _cell_index(x, voxel_size, float(origin[0]))
+    key *= cells[1]
+    key += _cell_index(y, voxel_size, float(origin[1]))
+    key *= cells[2]
+    key += _cell_index(z, voxel_size, float(origin[2]))
+    key[~inside] = n_cells  # one sentinel cell for the points outside the box
+    n = len(key)
+    boundary = np.empty(n, dtype=bool)
+    boundary[0] = True
+    np.not_equal(key[1:], key[:-1], out=boundary[1:])
+    starts = np.flatnonzero(boundary)
+    ends = np.append(starts[1:], n) - 1
+    run_key = key[starts]
+    run_count = np.diff(np.append(starts, n))
 
-    def mean(column: np.ndarray) -> np.ndarray:
-        return np.bincount(group, weights=column, minlength=n_bins)[first:] / counts
+    def run_sums(values: np.ndarray) -> np.ndarray:
+        total = np.cumsum(values)[ends]
+        total[1:] -= total[:-1].copy()
+        return total
+
+    # Number the distinct run keys 0..M-1 in key order through the scratch table.
+    table = _cell_scratch(n_cells + 1)
+    order = np.arange(len(run_key), dtype=np.int32)
+    table[run_key] = order
+    keys = run_key[table[run_key] == order]  # one run per distinct key survives the scatter
+    keys.sort()
+    n_keys = len(keys)
+    table[keys] = np.arange(n_keys, dtype=np.int32)
+    group = table[run_key]
+    voxels = n_keys - 1 if keys[-1] == n_cells else n_keys  # the sentinel sorts last
+    counts = np.bincount(group, weights=run_count, minlength=n_keys)[:voxels]
+
+    def mean(values: np.ndarray) -> np.ndarray:
+        return np.bincount(group, weights=run_sums(values), minlength=n_keys)[:voxels] / counts
 
     xyz = np.stack([mean(x), mean(y), mean(z)], axis=1)
-    if counts.max() <= _RGB_PACK_MAX_POINTS:
-        # exact in float64: the packed value and every per-voxel sum stay below 2**51
-        packed = rgb_u8[:, 0] * float(1 << (2 * _RGB_PACK_BITS)) + rgb_u8[:, 1] * float(1 << _RGB_PACK_BITS) + rgb_u8[:, 2]
-        sums = np.bincount(group, weights=packed, minlength=n_bins)[first:].astype(np.int64)
-        low = (1 << _RGB_PACK_BITS) - 1
-        channel_sums = np.stack([sums >> (2 * _RGB_PACK_BITS), (sums >> _RGB_PACK_BITS) & low, sums & low], axis=1)
-        rgb = channel_sums / counts[:, None]
+    if run_count.max() <= _LANE_MAX_POINTS:
+        lane_sums = run_sums(lanes)  # uint64, wraps modulo 2**64: differences are still exact
+        low = np.uint64((1 << _LANE_BITS) - 1)
+        channels = [(lane_sums >> np.uint64(_LANE_BITS * c)) & low for c in range(3)]
     else:
-        rgb = np.stack([mean(c) for c in rgb_u8.T.astype(np.float64)], axis=1)
-    return xyz, rgb
+        rgba = lanes.view(np.uint16).reshape(-1, 4).astype(np.int64)
+        channels = [run_sums(rgba[:, c]) for c in range(3)]
+    if counts.max() <= _RGB_PACK_MAX_POINTS:
+        packed = (channels[0].astype(np.int64) << (2 * _RGB_PACK_BITS)) + (channels[1].astype(np.int64) << _RGB_PACK_BITS)
+        packed += channels[2].astype(np.int64)
+        sums = np.bincount(group, weights=packed.astype(np.float64), minlength=n_keys)[:voxels].astype(np.int64)
+        low_bits = (1 << _RGB_PACK_BITS) - 1
+        channel_sums = np.stack([sums >> (2 * _RGB_PACK_BITS), (sums >> _RGB_PACK_BITS) & low_bits, sums & low_bits], axis=1)
+    else:
+        channel_sums = np.stack([np.bincount(group, weights=c.astype(np.float64), minlength=n_keys)[:voxels] for c in channels], axis=1)
+    return xyz, channel_sums / counts[:, None]
 
 
 def voxel_downsample(

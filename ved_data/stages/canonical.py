@@ -29,8 +29,10 @@ from ved_data.stages.base import RunOptions, Stage, StageContext
 logger = logging.getLogger(__name__)
 
 VARIANTS = ("mask+cer", "mask", "cer", "vanilla")
-MAX_BACKGROUND_FRAMES = 60
-MM_PER_M = 1000.0
+# Frames sampled (evenly over the kept, mask-trusted frames) for the per-pixel background median:
+# enough that a pixel the hand covers in a minority of frames is seen in some, few enough that the
+# median costs little next to the per-frame work.
+BACKGROUND_FRAMES = 15
 
 
 def gripper_geometry(recipe: Recipe) -> GripperGeometry:
@@ -38,9 +40,34 @@ def gripper_geometry(recipe: Recipe) -> GripperGeometry:
     return GripperGeometry(finger_size=tuple(g.finger_size), bar_thickness=g.bar_thickness, max_width=g.max_width)
 
 
+def trusted_mask_frames(masks_dir: Path, frame_index: np.ndarray) -> np.ndarray:
+    """(T,) bool: which frames' masks may be trusted, from the masks stage's optional
+    `mask_frames.parquet` (`frame_index`, `mask_trusted`); all True when it does not exist."""
+    path = masks_dir / artifacts.MASK_FRAMES_TABLE
+    if not path.is_file():
+        return np.ones(len(frame_index), dtype=bool)
+    table = artifacts.load_table(path)
+    by_frame = dict(zip(np.asarray(table["frame_index"]).tolist(), np.asarray(table["mask_trusted"], dtype=bool).tolist()))
+    missing = [int(i) for i in frame_index if int(i) not in by_frame]
+    if missing:
+        raise StageError(f"{path}: no mask_trusted entry for frame {missing[0]}")
+    return np.asarray([by_frame[int(i)] for i in frame_index], dtype=bool)
+
+
+def background_rows(kept: np.ndarray, trusted: np.ndarray) -> np.ndarray:
+    """Rows sampled for the background: evenly spread over the kept frames whose masks are trusted."""
+    candidates = kept[trusted[kept]]
+    if len(candidates) == 0:
+        return candidates
+    picks = np.linspace(0, len(candidates) - 1, min(len(candidates), BACKGROUND_FRAMES)).round().astype(int)
+    return np.unique(candidates[picks])
+
+
 class CanonicalStage(Stage):
     name = "canonical"
-    version = 2
+    # 3: background median over <= 15 mask-trusted frames (was 60, all frames trusted); clouds and
+    #    views written frame by frame as raw arrays / patches; the depth view only with --with-depth.
+    version = 3
     depends_on = ("ingest", "masks", "actions")
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
@@ -50,6 +77,7 @@ class CanonicalStage(Stage):
             "voxel_size": recipe.cloud.voxel_size,
             "workspace": [list(recipe.workspace.min), list(recipe.workspace.max)],
             "gripper": recipe.gripper.model_dump(mode="json"),
+            "with_depth": options.with_depth,
         }
 
     def run(self, ctx: StageContext) -> None:
@@ -65,51 +93,74 @@ class CanonicalStage(Stage):
         intrinsics = meta.camera.intrinsics()
         frames = artifacts.load_table(ctx.inputs["ingest"] / artifacts.FRAMES_TABLE)
         actions = artifacts.load_table(ctx.inputs["actions"] / artifacts.ACTIONS_TABLE)
-        masks = artifacts.load_masks(ctx.inputs["masks"] / artifacts.MASKS_FILE)
+        masks_path = ctx.inputs["masks"] / artifacts.MASKS_FILE
         kept = np.flatnonzero(actions["kept"])
         if len(kept) == 0:
             raise StageError("no tracked frames to canonicalize (the hand was never found)")
         workspace = WorkspaceBox(tuple(recipe.workspace.min), tuple(recipe.workspace.max))
         geometry = gripper_geometry(recipe)
         voxel = recipe.cloud.voxel_size
+        depth_scale = np.float32(meta.depth_scale)
 
         def load(row: int) -> tuple[np.ndarray, np.ndarray]:
             index = int(frames["frame_index"][row])
             color = read_color(Path(frames["color_path"][row]), index)
-            depth = read_depth_raw(Path(frames["depth_path"][row]), index).astype(np.float32) * np.float32(meta.depth_scale)
+            depth = read_depth_raw(Path(frames["depth_path"][row]), index).astype(np.float32) * depth_scale
             return color, depth
 
         background = seen = background_depth = None
         decoded: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         if remove_embodiment:
-            sample = np.unique(kept[np.linspace(0, len(kept) - 1, min(len(kept), MAX_BACKGROUND_FRAMES)).round().astype(int)])
+            trusted = trusted_mask_frames(ctx.inputs["masks"], frames["frame_index"])
+            sample = background_rows(kept, trusted)
+            wanted = set(sample.tolist())
+            sample_masks = {row: mask for row, mask in enumerate(artifacts.iter_masks(masks_path)) if row in wanted}
             decoded = {int(r): load(int(r)) for r in sample}  # reused by the loop below: decode once
-            background, seen = episode_background(np.stack([c for c, _ in decoded.values()]), masks[sample])
-            background_depth, _ = masked_median(np.stack([d for _, d in decoded.values()]), masks[sample])
+            if len(sample):
+                stacked_masks = np.stack([sample_masks[int(r)] for r in sample])
+                background, seen = episode_background(np.stack([c for c, _ in decoded.values()]), stacked_masks)
+                if options.with_depth:
+                    background_depth, _ = masked_median(np.stack([d for _, d in decoded.values()]), stacked_masks)
+            else:  # no trusted mask anywhere: every embodiment pixel is inpainted
+                background = np.zeros((*intrinsics.shape, 3), dtype=np.uint8)
+                seen = np.zeros(intrinsics.shape, dtype=bool)
+                if options.with_depth:
+                    background_depth = np.zeros(intrinsics.shape, dtype=np.float32)
+            ctx.count("background_frames", len(sample))
 
-        clouds, labels, views, depth_views = [], [], [], []
-        for row in kept:
-            color, depth = decoded.pop(int(row), None) or load(int(row))
-            mask = masks[row] if remove_embodiment else None
-            xyz, rgb = canonical_scene_cloud(color, depth, intrinsics, mask, workspace, voxel)
-            cloud = [np.concatenate([xyz, rgb], axis=1)]
-            label = [np.full(len(xyz), LABEL_SCENE, dtype=np.uint8)]
-            view = fill_embodiment(color, masks[row], background, seen) if remove_embodiment else color
-            cer = None
-            if add_cer:
-                pose = actions["pose"][row].astype(np.float64)
-                width = float(actions["width"][row])
-                cer = cer_points(pose, width, design=design, geometry=geometry, voxel_size=voxel)
-                cloud.append(np.concatenate([cer, np.zeros_like(cer)], axis=1).astype(np.float32))
-                label.append(np.full(len(cer), LABEL_CER, dtype=np.uint8))
-                occluding = ~masks[row] if remove_embodiment else None
-                view = draw_points(view, depth, cer, intrinsics, voxel, occluding=occluding)
-            clouds.append(np.concatenate(cloud, axis=0))
-            labels.append(np.concatenate(label))
-            views.append(view)
-            view_depth = canonical_depth(depth, mask, background_depth, cer, intrinsics, voxel)
-            depth_views.append(np.round(view_depth * MM_PER_M).clip(0, np.iinfo(np.uint16).max).astype(np.uint16))
-            ctx.count("scene_points_total", len(xyz))
-        artifacts.write_clouds(ctx.output / artifacts.CLOUDS_FILE, frames["frame_index"][kept], clouds, labels)
-        np.savez_compressed(ctx.output / artifacts.VIEWS_FILE, images=np.stack(views), depth_mm=np.stack(depth_views))
+        kept_set = set(kept.tolist())
+        written = 0
+        mask_stream = artifacts.iter_masks(masks_path)
+        with artifacts.CloudWriter(ctx.output / artifacts.CLOUDS_FILE) as clouds, \
+                artifacts.ViewWriter(ctx.output / artifacts.VIEWS_FILE, meta.depth_scale, options.with_depth) as views:
+            for row, frame_mask in enumerate(mask_stream):
+                if row not in kept_set:
+                    continue
+                color, depth = decoded.pop(row, None) or load(row)
+                mask = frame_mask if remove_embodiment else None
+                xyz, rgb = canonical_scene_cloud(color, depth, intrinsics, mask, workspace, voxel)
+                cloud = [np.concatenate([xyz, rgb], axis=1)]
+                label = [np.full(len(xyz), LABEL_SCENE, dtype=np.uint8)]
+                view = fill_embodiment(color, frame_mask, background, seen) if remove_embodiment else color
+                cer = None
+                if add_cer:
+                    pose = actions["pose"][row].astype(np.float64)
+                    width = float(actions["width"][row])
+                    cer = cer_points(pose, width, design=design, geometry=geometry, voxel_size=voxel)
+                    cloud.append(np.concatenate([cer, np.zeros_like(cer)], axis=1).astype(np.float32))
+                    label.append(np.full(len(cer), LABEL_CER, dtype=np.uint8))
+                    occluding = ~frame_mask if remove_embodiment else None
+                    view = draw_points(view, depth, cer, intrinsics, voxel, occluding=occluding)
+                frame_number = int(frames["frame_index"][row])
+                clouds.add(frame_number, np.concatenate(cloud, axis=0), np.concatenate(label))
+                depth_view_mm = raw_depth_mm = None
+                if options.with_depth:
+                    view_depth = canonical_depth(depth, mask, background_depth, cer, intrinsics, voxel)
+                    depth_view_mm, raw_depth_mm = artifacts.depth_to_mm(view_depth), artifacts.depth_to_mm(depth)
+                views.add(frame_number, Path(frames["color_path"][row]), Path(frames["depth_path"][row]),
+                          view, color, depth_view_mm, raw_depth_mm)
+                ctx.count("scene_points_total", len(xyz))
+                written += 1
+        if written != len(kept):
+            raise StageError(f"{masks_path}: the mask stream holds fewer frames than the episode's {len(frames['frame_index'])}")
         ctx.count("frames", len(kept))

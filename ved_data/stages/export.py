@@ -88,9 +88,7 @@ class ExportStage(Stage):
                     frames = artifacts.load_table(ctx.inputs[f"{episode}/ingest"] / artifacts.FRAMES_TABLE)
                     actions = artifacts.load_table(ctx.inputs[f"{episode}/actions"] / artifacts.ACTIONS_TABLE)
                     clouds = artifacts.CloudSequence(ctx.inputs[f"{episode}/canonical"] / artifacts.CLOUDS_FILE)
-                    views_path = ctx.inputs[f"{episode}/canonical"] / artifacts.VIEWS_FILE
-                    with np.load(views_path) as stored:
-                        views, depth_views = stored["images"], stored["depth_mm"]
+                    views = artifacts.ViewSequence(ctx.inputs[f"{episode}/canonical"] / artifacts.VIEWS_FILE)
                     kept = np.flatnonzero(actions["kept"])
                     if len(kept) != len(clouds):
                         raise StageError(f"{episode}: {len(kept)} kept frames but {len(clouds)} clouds")
@@ -118,7 +116,7 @@ class ExportStage(Stage):
                             if with_state:
                                 frame["observation.state"] = state
                             if options.with_depth:
-                                frame[f"{image_key}_depth"] = depth_views[cloud_index][:, :, None]
+                                frame[f"{image_key}_depth"] = views.depth_mm(cloud_index)[:, :, None]
                             if options.keep_original_views:
                                 frame[f"original.images.{recipe.export.camera_key}"] = read_color(
                                     Path(frames["color_path"][frame_row]), frame_number

@@ -56,6 +56,22 @@ def _jsonable(config: Any) -> dict[str, Any]:
     return {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(config).items()}
 
 
+class LazyColorFrames:
+    """The episode's colour frames as a sized iterable, decoded one at a time as the detector asks:
+    an episode's frames never sit in memory together, and a backend that needs no pixels
+    (precomputed landmarks only check the count) decodes none."""
+
+    def __init__(self, paths: np.ndarray, indices: np.ndarray):
+        self.paths, self.indices = paths, indices
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __iter__(self):
+        for path, index in zip(self.paths, self.indices):
+            yield read_color(Path(path), int(index))
+
+
 class HandsStage(Stage):
     name = "hands"
     version = 2  # 2: a seen fingertip beats a model tip far behind it (lifting._fingertip_points)
@@ -73,7 +89,7 @@ class HandsStage(Stage):
         frames = artifacts.load_table(ctx.inputs["ingest"] / artifacts.FRAMES_TABLE)
         indices = frames["frame_index"]
         backend = make_landmark_backend(ctx.recipe, ctx.episode.name if ctx.episode else "")
-        colors = [read_color(Path(p), int(i)) for p, i in zip(frames["color_path"], indices)]
+        colors = LazyColorFrames(frames["color_path"], indices)
         with captured_native_output(backend.name):
             landmarks = backend.detect(colors, meta.fps, episode=ctx.episode.name if ctx.episode else None)
         depths = (

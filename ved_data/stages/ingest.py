@@ -1,6 +1,10 @@
 """ingest: validate one raw episode against the capture contract and index its frames.
 
-Every frame is decoded once here, so that later stages can trust sizes and dtypes. The cache key
+Every frame's size, bit depth and channels are checked here from its PNG header (the IHDR
+chunk, the first 33 bytes), so that later stages can trust sizes and dtypes without this stage
+decoding every frame that the hands stage decodes again anyway (JPEG colour: its header, read by
+Pillow); a file whose pixel data are corrupt past a valid header fails in the first stage that
+decodes it, with the same error naming file and frame. The cache key
 includes a fingerprint of the raw files (names, sizes, modification times and the bytes of
 `capture.json`), so editing or replacing a raw frame re-runs the pipeline from here.
 """
@@ -9,19 +13,88 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import struct
+from pathlib import Path
 
 import numpy as np
 
 from ved_data import artifacts
-from ved_data.capture import RawEpisode, validate_frames
+from ved_data.capture import RawEpisode
+from ved_data.errors import CaptureError
 from ved_data.stages.base import Stage, StageContext
 
 logger = logging.getLogger(__name__)
 
 
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# PNG colour type → channels as OpenCV's IMREAD_UNCHANGED returns them (palette → BGR, grey+alpha → BGRA).
+PNG_CHANNELS = {0: 1, 2: 3, 3: 3, 4: 4, 6: 4}
+
+
+def png_header(path: Path) -> tuple[int, int, int, int] | None:
+    """(width, height, bit depth, OpenCV channels) from a PNG's IHDR chunk; None if not a readable PNG."""
+    try:
+        with open(path, "rb") as stream:
+            head = stream.read(33)
+    except OSError:
+        return None
+    if len(head) < 33 or head[:8] != PNG_SIGNATURE or head[12:16] != b"IHDR":
+        return None
+    width, height, bit_depth, colour_type = struct.unpack(">IIBB", head[16:26])
+    if colour_type not in PNG_CHANNELS or width == 0 or height == 0:
+        return None
+    return width, height, bit_depth, PNG_CHANNELS[colour_type]
+
+
+def _color_size(path: Path, frame: int) -> tuple[int, int]:
+    """(width, height) of a colour frame, checked to be 8-bit (header only for PNG)."""
+    if path.suffix.lower() != ".png":  # JPEG: always 8-bit; the size from its header (Pillow reads no pixels)
+        from PIL import Image, UnidentifiedImageError
+
+        try:
+            with Image.open(path) as image:
+                return image.size
+        except (OSError, UnidentifiedImageError):
+            raise CaptureError("colour image cannot be read (missing or corrupt file)", path=path, frame=frame) from None
+    header = png_header(path)
+    if header is None:
+        raise CaptureError("colour image cannot be read (missing or corrupt file)", path=path, frame=frame)
+    width, height, bit_depth, _ = header
+    if bit_depth == 16:
+        raise CaptureError("colour image must be 8-bit, got uint16", path=path, frame=frame)
+    return width, height
+
+
+def _depth_size(path: Path, frame: int) -> tuple[int, int]:
+    """(width, height) of a depth frame, checked to be single-channel 16-bit from its header."""
+    header = png_header(path)
+    if header is None:
+        raise CaptureError("depth image cannot be read (missing or corrupt file)", path=path, frame=frame)
+    width, height, bit_depth, channels = header
+    if bit_depth != 16 or channels != 1:
+        dtype = "uint16" if bit_depth == 16 else "uint8"
+        raise CaptureError(f"depth must be single-channel uint16, got {dtype} with {channels} channel(s)",
+                           path=path, frame=frame)
+    return width, height
+
+
+def validate_frame_headers(episode: RawEpisode) -> None:
+    """The checks of `ved_data.capture.validate_frames` (size, dtype, readability), from headers."""
+    expected = (episode.meta.camera.width, episode.meta.camera.height)
+    for index, (color_path, depth_path) in enumerate(zip(episode.color_paths, episode.depth_paths)):
+        color = _color_size(color_path, index)
+        depth = _depth_size(depth_path, index)
+        if color != expected:
+            raise CaptureError(f"colour is {color[0]}x{color[1]} but capture.json says {expected[0]}x{expected[1]}",
+                               path=color_path, frame=index)
+        if depth != color:
+            raise CaptureError(f"depth is {depth[0]}x{depth[1]} but colour is {color[0]}x{color[1]}",
+                               path=depth_path, frame=index)
+
+
 class IngestStage(Stage):
     name = "ingest"
-    version = 1
+    version = 1  # its output (the frame index) is unchanged by header-only validation
 
     def input_fingerprint(self, episode: RawEpisode | None) -> str:
         assert episode is not None
@@ -34,7 +107,7 @@ class IngestStage(Stage):
     def run(self, ctx: StageContext) -> None:
         episode = ctx.episode
         assert episode is not None
-        validate_frames(episode)
+        validate_frame_headers(episode)
         artifacts.write_table(
             ctx.output / artifacts.FRAMES_TABLE,
             {

@@ -59,7 +59,7 @@ class EpisodeArtifacts:
     gripper: dict[str, np.ndarray] | None = None
     actions: dict[str, np.ndarray] | None = None
     clouds: artifacts.CloudSequence | None = None
-    views: np.ndarray | None = None
+    views: artifacts.ViewSequence | None = None
     stale: list[str] = field(default_factory=list)
 
     @property
@@ -115,9 +115,8 @@ def load_episode_artifacts(
     if (path := folder("canonical")) is not None:
         loaded.clouds = artifacts.CloudSequence(path / artifacts.CLOUDS_FILE)
         views = path / artifacts.VIEWS_FILE
-        if views.is_file():
-            with np.load(views) as data:
-                loaded.views = data["images"]
+        if views.is_dir():
+            loaded.views = artifacts.ViewSequence(views)
     return loaded
 
 
