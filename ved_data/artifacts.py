@@ -202,13 +202,16 @@ MM_PER_M = 1000.0
 
 
 def _changed_box(image: np.ndarray, base: np.ndarray) -> tuple[int, int, int, int]:
-    """(top, left, bottom, right), bottom/right exclusive, of the pixels where `image` != `base`; empty box if none."""
-    changed = image != base
-    if changed.ndim == 3:
-        changed = changed.any(axis=2)
-    rows, cols = np.flatnonzero(changed.any(axis=1)), np.flatnonzero(changed.any(axis=0))
+    """(top, left, bottom, right), bottom/right exclusive, of the pixels where `image` != `base`; empty box if none.
+
+    Reduced along whole rows of the (H, W*C) layout (contiguous, fast) rather than per pixel.
+    """
+    height, width = image.shape[:2]
+    changed = np.not_equal(image, base).reshape(height, -1)
+    rows = np.flatnonzero(changed.any(axis=1))
     if len(rows) == 0:
         return 0, 0, 0, 0
+    cols = np.flatnonzero(changed[rows[0]:rows[-1] + 1].any(axis=0).reshape(width, -1).any(axis=1))
     return int(rows[0]), int(cols[0]), int(rows[-1]) + 1, int(cols[-1]) + 1
 
 

@@ -74,7 +74,7 @@ def episode_background(
 def fill_embodiment(color: np.ndarray, mask: np.ndarray, background: np.ndarray, seen: np.ndarray) -> np.ndarray:
     """(H, W, 3) uint8: `color` with masked pixels taken from `background`, inpainting what no frame saw."""
     out = color.copy()
-    out[mask] = background[mask]
+    np.copyto(out, background, where=mask[..., None])
     unseen = mask & ~seen
     if unseen.any():
         out = cv2.inpaint(out, unseen.astype(np.uint8), INPAINT_RADIUS_PX, cv2.INPAINT_TELEA)

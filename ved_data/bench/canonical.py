@@ -2,7 +2,9 @@
 and the training loader on stored clouds against rebuilding clouds from RGB-D every epoch.
 
 - ratio_vs_open3d: per-frame time of Open3D's path (`create_from_rgbd_image` → `crop` →
-  `voxel_down_sample`) over ours (`canonical_scene_cloud`), same frames, same run, one process.
+  `voxel_down_sample`) over ours (`canonical_scene_cloud`), same frames, same run, one process;
+  `ratio_vs_open3d_1280x720` the same on those frames resized to the D415's 1280x720 (nearest
+  neighbour, intrinsics scaled with them: the same scene seen by 3x the pixels).
 - export_fps: frames / seconds of the export stage (LeRobot writer incl. video encoding).
 - bytes_per_frame: the dataset folder's size / frames.
 - loader_ratio_vs_rebuild: samples/s reading the stored `point_cloud` rows of the dataset against
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -21,11 +24,27 @@ import numpy as np
 
 from ved_data import api, artifacts
 from ved_data.capture import discover_episodes, open_episode
+from ved_data.geometry.camera import CameraIntrinsics
 from ved_data.geometry.pointcloud import benchmark_canonical_vs_open3d, open3d_scene_cloud
 from ved_data.geometry.voxel import WorkspaceBox
 from ved_data.recipe import load_recipe
 from ved_data.stages.base import RunOptions
 from ved_data.workspace import folder_size, read_manifest
+
+
+SENSOR_SIZE = (1280, 720)  # the D415's usual mode (paper data)
+
+
+def _resized(color: np.ndarray, depth: np.ndarray, intrinsics: CameraIntrinsics, size: tuple[int, int]):
+    """The frame at another size (nearest neighbour, so depth stays real readings), intrinsics scaled alike."""
+    import cv2
+
+    width, height = size
+    sx, sy = width / intrinsics.width, height / intrinsics.height
+    scaled = replace(intrinsics, width=width, height=height, fx=intrinsics.fx * sx, fy=intrinsics.fy * sy,
+                     cx=(intrinsics.cx + 0.5) * sx - 0.5, cy=(intrinsics.cy + 0.5) * sy - 0.5)
+    return (cv2.resize(color, size, interpolation=cv2.INTER_NEAREST),
+            cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST), scaled)
 
 
 def _time_per_call(fn, calls: int) -> float:
@@ -40,16 +59,17 @@ def bench_canonical(raw_root: Path, frames: int = 10, loader_samples: int = 100,
     workspace = WorkspaceBox(tuple(recipe.workspace.min), tuple(recipe.workspace.max))
     episode = open_episode(discover_episodes(raw_root)[0])
     picks = np.linspace(0, episode.num_frames - 1, min(frames, episode.num_frames)).round().astype(int)
-    per_frame = [
-        benchmark_canonical_vs_open3d(episode.read_color(int(i)), episode.read_depth_m(int(i)), episode.intrinsics,
-                                      workspace, recipe.cloud.voxel_size, repeats=5)
-        for i in picks
-    ]
-    figures: dict[str, Any] = {
-        "canonical_ms_per_frame": float(np.median([f["ours_ms"] for f in per_frame])),
-        "open3d_ms_per_frame": float(np.median([f["open3d_ms"] for f in per_frame])),
-    }
-    figures["ratio_vs_open3d"] = figures["open3d_ms_per_frame"] / figures["canonical_ms_per_frame"]
+    figures: dict[str, Any] = {}
+    for suffix, size in (("", None), ("_1280x720", SENSOR_SIZE)):
+        per_frame = []
+        for i in picks:
+            color, depth, intrinsics = episode.read_color(int(i)), episode.read_depth_m(int(i)), episode.intrinsics
+            if size is not None:
+                color, depth, intrinsics = _resized(color, depth, intrinsics, size)
+            per_frame.append(benchmark_canonical_vs_open3d(color, depth, intrinsics, workspace, recipe.cloud.voxel_size, repeats=5))
+        figures[f"canonical_ms_per_frame{suffix}"] = float(np.median([f["ours_ms"] for f in per_frame]))
+        figures[f"open3d_ms_per_frame{suffix}"] = float(np.median([f["open3d_ms"] for f in per_frame]))
+        figures[f"ratio_vs_open3d{suffix}"] = figures[f"open3d_ms_per_frame{suffix}"] / figures[f"canonical_ms_per_frame{suffix}"]
 
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         ws = Path(tmp) / "ws"

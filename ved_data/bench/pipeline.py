@@ -73,6 +73,29 @@ def generated_episode(cache: Path, width: int, height: int, n_frames: int, fps: 
     return root
 
 
+def repeated_episode(raw_root: Path, repeats: int, dest: Path) -> Path:
+    """A raw root whose one episode plays the episode of `raw_root` `repeats` times over (frames
+    hard-linked, not copied; timestamps continued): a long episode for memory checks without
+    rendering one."""
+    source = Path(raw_root) / "synth_000"
+    meta = json.loads((source / "capture.json").read_text())
+    colors, depths = sorted((source / "color").iterdir()), sorted((source / "depth").iterdir())
+    episode = Path(dest) / "synth_000"
+    for sub in ("color", "depth"):
+        (episode / sub).mkdir(parents=True, exist_ok=True)
+    count = len(colors)
+    for k in range(repeats):
+        for i, (color, depth) in enumerate(zip(colors, depths)):
+            frame = k * count + i
+            for path, sub in ((color, "color"), (depth, "depth")):
+                target = episode / sub / f"{frame:06d}{path.suffix}"
+                if not target.exists():
+                    os.link(path, target)
+    meta["timestamps"] = [t / meta["fps"] for t in range(count * repeats)]
+    (episode / "capture.json").write_text(json.dumps(meta))
+    return Path(dest)
+
+
 def stage_seconds(workspace: Path) -> dict[str, float]:
     """Seconds per stage, summed over the completed artifacts' manifests of a workspace."""
     totals: dict[str, float] = defaultdict(float)
@@ -149,6 +172,26 @@ def bench_resolution(raw_root: Path, workdir: Path, width: int, height: int, n_f
     return figures
 
 
+def bench_memory(raw_root: Path, repeats: int, workdir: Path, width: int, height: int) -> dict[str, Any]:
+    """Peak RSS of `ingest` and `canonicalize` (--jobs 1) on the episode played `repeats` times."""
+    tmp = Path(tempfile.mkdtemp(dir=workdir, prefix="ved-bench-memory-"))
+    try:
+        raw = repeated_episode(raw_root, repeats, tmp / "raw")
+        cli = str(Path(sys.executable).with_name("ved-data"))
+        ws = tmp / "ws"
+        frames = len(list((raw / "synth_000" / "color").iterdir()))
+        _, ingest_rss = _measure_command([cli, "ingest", str(raw), "--task", TASK, "-w", str(ws), "--jobs", "1"])
+        _, canonical_rss = _measure_command([cli, "canonicalize", "-w", str(ws), "--jobs", "1"])
+        stages = stage_seconds(ws)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    prefix = f"{width}x{height}_x{repeats}_"
+    figures = {f"{prefix}frames": frames, f"{prefix}peak_rss_ingest_mb": ingest_rss / 2**20,
+               f"{prefix}peak_rss_canonicalize_mb": canonical_rss / 2**20}
+    figures.update({f"{prefix}stage_{name}_ms_per_frame": 1e3 * s / frames for name, s in sorted(stages.items())})
+    return figures
+
+
 def bench_pipeline(
     seconds: float = BENCH_SECONDS,
     fps: float = BENCH_FPS,
@@ -156,7 +199,10 @@ def bench_pipeline(
     cache: Path = DEFAULT_CACHE,
     seed: int = 0,
     workdir: Path | None = None,
+    memory_repeats: Sequence[int] = (),
 ) -> dict[str, Any]:
+    """Figures of every resolution; with `memory_repeats`, also the peak RSS of each resolution's
+    episode played that many times over (memory must not grow with the episode's length)."""
     n_frames = max(10, int(round(seconds * fps)))
     figures: dict[str, Any] = {"seconds": n_frames / fps, "fps": fps, "jobs": 1, "episode_cache": str(cache)}
     for width, height in resolutions:
@@ -164,6 +210,8 @@ def bench_pipeline(
         tmp = Path(tempfile.mkdtemp(dir=workdir, prefix="ved-bench-pipeline-"))
         try:
             figures.update(bench_resolution(raw_root, tmp, width, height, n_frames))
+            for repeats in memory_repeats:
+                figures.update(bench_memory(raw_root, repeats, tmp, width, height))
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
     ratios = [figures[f"{w}x{h}_ratio_vs_floor"] for w, h in resolutions]

@@ -25,9 +25,13 @@ from ved_data.geometry.voxel import (
     PAPER_WORKSPACE,
     PointCloudError,
     WorkspaceBox,
+    VoxelRuns,
     rgb_lanes,
-    voxel_average_pixels,
 )
+
+# Pixels per chunk of the frame path: every per-pixel temporary of a chunk (a few float64 arrays)
+# stays in the CPU's L2 cache, which on a busy machine was worth more than the ~20 extra calls.
+CHUNK_PIXELS = 16384
 
 logger = logging.getLogger(__name__)
 
@@ -148,15 +152,21 @@ def canonical_scene_cloud(
         rgb: (M, 3) float32 mean colour per voxel in [0, 1].
     """
     _check_frame(color, depth_m, intrinsics, mask_remove)
-    index = _depth_candidates(depth_m, mask_remove, workspace)
-    x, y, z = _deproject_pixels(depth_m, intrinsics, index)
     lo, hi = workspace.min_array, workspace.max_array
-    inside = x >= lo[0]
-    inside &= x <= hi[0]
-    inside &= y >= lo[1]
-    inside &= y <= hi[1]
-    lanes = rgb_lanes(color)[index]
-    xyz_voxel, rgb_voxel = voxel_average_pixels(x, y, z, inside, lanes, voxel_size, workspace)
+    runs = VoxelRuns(voxel_size, workspace)
+    lanes_all = rgb_lanes(color)
+    rows = max(1, CHUNK_PIXELS // intrinsics.width)
+    for top in range(0, intrinsics.height, rows):
+        first = top * intrinsics.width
+        chunk = slice(first, min(intrinsics.height, top + rows) * intrinsics.width)
+        index = _depth_candidates(depth_m, mask_remove, workspace, chunk)
+        x, y, z = _deproject_pixels(depth_m, intrinsics, index)
+        inside = x >= lo[0]
+        inside &= x <= hi[0]
+        inside &= y >= lo[1]
+        inside &= y <= hi[1]
+        runs.add_pixels(x, y, z, inside, lanes_all[index])
+    xyz_voxel, rgb_voxel = runs.means()
     return xyz_voxel.astype(np.float32), (rgb_voxel / COLOR_SCALE).astype(np.float32)
 
 
@@ -172,14 +182,17 @@ def _float32_at_most(bound: float) -> np.float32:
     return value if float(value) <= bound else np.nextafter(value, np.float32(-np.inf))
 
 
-def _depth_candidates(depth_m: np.ndarray, mask_remove: np.ndarray | None, workspace: WorkspaceBox) -> np.ndarray:
-    """(N,) row-major indices of the pixels with a depth reading inside the box's z range, not masked.
+def _depth_candidates(
+    depth_m: np.ndarray, mask_remove: np.ndarray | None, workspace: WorkspaceBox, chunk: slice = slice(None)
+) -> np.ndarray:
+    """(N,) row-major indices (into the whole frame) of the pixels of `chunk` with a depth reading
+    inside the box's z range, not masked.
 
     The crop on z needs no deprojection, so it runs first, on the float32 depth (thresholds
     rounded so that the comparison is exact in float64): every later pass touches only these pixels.
     """
     lo, hi = workspace.min_array, workspace.max_array
-    depth = depth_m.reshape(-1)
+    depth = depth_m.reshape(-1)[chunk]
     if depth.dtype != np.float32:
         if depth.dtype != np.float64:
             depth = depth.astype(np.float64)
@@ -190,8 +203,11 @@ def _depth_candidates(depth_m: np.ndarray, mask_remove: np.ndarray | None, works
     if lo[2] <= 0:
         keep &= depth > 0  # 0 = no reading (NaN already fails every comparison)
     if mask_remove is not None:
-        keep &= ~mask_remove.reshape(-1)
-    return np.flatnonzero(keep)
+        keep &= ~mask_remove.reshape(-1)[chunk]
+    index = np.flatnonzero(keep)
+    if chunk.start:
+        index += chunk.start
+    return index
 
 
 def _deproject_pixels(

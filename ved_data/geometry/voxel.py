@@ -19,7 +19,7 @@ The workspace box lives here too because it is both the crop and the grid's anch
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -238,6 +238,103 @@ def _cell_index(coordinate: np.ndarray, voxel_size: float, origin: float) -> np.
         return scaled.astype(np.int32)
 
 
+@dataclass
+class VoxelRuns:
+    """Runs of neighbouring pixels that share a voxel, summed: what a frame's cloud is reduced to
+    before voxels are numbered. Built chunk by chunk (`add_pixels`), so every per-pixel pass works
+    on a slice of the frame that stays in the CPU cache; `means` then works on runs only."""
+
+    voxel_size: float
+    workspace: WorkspaceBox
+    keys: list[np.ndarray] = field(default_factory=list)
+    counts: list[np.ndarray] = field(default_factory=list)
+    sums: list[np.ndarray] = field(default_factory=list)
+    lanes: list[np.ndarray] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        _check_voxel_args(self.voxel_size, self.workspace.min_array)
+        self.cells = grid_cells(self.voxel_size, self.workspace)
+        self.n_cells = self.cells[0] * self.cells[1] * self.cells[2]
+        if self.n_cells >= _INT32_KEY_LIMIT:
+            raise PointCloudError(f"the workspace holds {self.n_cells} voxels of {self.voxel_size} m, more than this grid handles")
+
+    def add_pixels(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, inside: np.ndarray, lanes: np.ndarray) -> None:
+        """Sum the runs of equal voxel keys among (N,) points given in pixel order.
+
+        x, y, z: float64 metres; inside: bool, the points that count (in the box); lanes: uint64
+        colours from `rgb_lanes`. Runs are cut every `_LANE_MAX_POINTS` points so that a run's
+        lane sums never carry into the next lane.
+        """
+        n = len(x)
+        if n == 0:
+            return
+        origin = self.workspace.min_array
+        key = _cell_index(x, self.voxel_size, float(origin[0]))
+        key *= self.cells[1]
+        key += _cell_index(y, self.voxel_size, float(origin[1]))
+        key *= self.cells[2]
+        key += _cell_index(z, self.voxel_size, float(origin[2]))
+        key[~inside] = self.n_cells  # one sentinel cell for the points outside the box
+        boundary = np.empty(n, dtype=bool)
+        boundary[0] = True
+        np.not_equal(key[1:], key[:-1], out=boundary[1:])
+        boundary[::_LANE_MAX_POINTS] = True
+        starts = np.flatnonzero(boundary)
+        ends = np.empty_like(starts)
+        ends[:-1] = starts[1:] - 1
+        ends[-1] = n - 1
+        self.keys.append(key[starts])
+        self.counts.append(ends - starts + 1)
+        self.sums.append(np.stack([_run_sums(c, ends) for c in (x, y, z)], axis=1))
+        self.lanes.append(_run_sums(lanes, ends))  # uint64 wraps modulo 2**64: differences stay exact
+
+    def means(self) -> tuple[np.ndarray, np.ndarray]:
+        """xyz (M, 3) float64 mean per voxel, sorted by voxel key; rgb (M, 3) float64 in [0, 255]."""
+        if not self.keys:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        run_key = np.concatenate(self.keys)
+        run_count = np.concatenate(self.counts).astype(np.float64)
+        sums = np.concatenate(self.sums)
+        lane_sums = np.concatenate(self.lanes)
+        # Number the distinct keys 0..M-1 in key order through the scratch table.
+        table = _cell_scratch(self.n_cells + 1)
+        order = np.arange(len(run_key), dtype=np.int32)
+        table[run_key] = order
+        keys = run_key[table[run_key] == order]  # one run per distinct key survives the scatter
+        keys.sort()
+        n_keys = len(keys)
+        voxels = n_keys - 1 if keys[-1] == self.n_cells else n_keys  # the sentinel sorts last
+        if voxels == 0:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        table[keys] = np.arange(n_keys, dtype=np.int32)
+        group = table[run_key]
+
+        def total(weights: np.ndarray) -> np.ndarray:
+            return np.bincount(group, weights=weights, minlength=n_keys)[:voxels]
+
+        counts = total(run_count)
+        xyz = np.stack([total(sums[:, axis]) for axis in range(3)], axis=1) / counts[:, None]
+        low = np.uint64((1 << _LANE_BITS) - 1)
+        channels = [((lane_sums >> np.uint64(_LANE_BITS * c)) & low).astype(np.int64) for c in range(3)]
+        if counts.max() <= _RGB_PACK_MAX_POINTS:
+            # exact in float64: the packed value and every per-voxel sum stay below 2**51
+            packed = (channels[0] << (2 * _RGB_PACK_BITS)) + (channels[1] << _RGB_PACK_BITS) + channels[2]
+            packed_sums = total(packed.astype(np.float64)).astype(np.int64)
+            bits = (1 << _RGB_PACK_BITS) - 1
+            channel_sums = np.stack([packed_sums >> (2 * _RGB_PACK_BITS), (packed_sums >> _RGB_PACK_BITS) & bits,
+                                     packed_sums & bits], axis=1)
+        else:
+            channel_sums = np.stack([total(c.astype(np.float64)) for c in channels], axis=1)
+        return xyz, channel_sums / counts[:, None]
+
+
+def _run_sums(values: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """Sums of `values` over consecutive runs ending at `ends` (inclusive): cumulative-sum differences."""
+    total = np.cumsum(values)[ends]
+    total[1:] -= total[:-1].copy()
+    return total
+
+
 def voxel_average_pixels(
     x: np.ndarray,
     y: np.ndarray,
@@ -247,83 +344,14 @@ def voxel_average_pixels(
     voxel_size: float,
     workspace: WorkspaceBox,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Voxel means of a frame's points given in pixel (row-major) order: the fast path of the RGB-D cloud.
+    """Voxel means of points given in pixel (row-major) order, in one chunk (see `VoxelRuns`).
 
-    Neighbouring pixels mostly fall into the same voxel, so runs of equal voxel keys are summed
-    first (differences of cumulative sums at run ends: sequential passes), and only the runs —
-    a few times fewer than the points — are numbered per voxel (through a grid-sized scratch table)
-    and summed with `np.bincount`. Same voxels and means as `voxel_average_columns` on the inside
-    points (means to ~1e-11 m: the cumulative sums round differently).
-
-    Args:
-        x, y, z: (N,) float64 coordinates, metres, in pixel order.
-        inside: (N,) bool, the points that count (in the workspace box); the others are skipped.
-        lanes: (N,) uint64 colours from `rgb_lanes`.
-        voxel_size: voxel edge, metres; the grid is anchored at `workspace.min`.
-
-    Returns:
-        xyz: (M, 3) float64 mean position per voxel, sorted by voxel key; rgb: (M, 3) float64 in [0, 255].
+    Same voxels and means as `voxel_average_columns` on the inside points (means to ~1e-11 m: the
+    cumulative sums round differently).
     """
-    _check_voxel_args(voxel_size, workspace.min_array)
-    cells = grid_cells(voxel_size, workspace)
-    n_cells = cells[0] * cells[1] * cells[2]
-    if n_cells >= _INT32_KEY_LIMIT:
-        raise PointCloudError(f"the workspace holds {n_cells} voxels of {voxel_size} m, more than this grid handles")
-    origin = workspace.min_array
-    if not inside.any():
-        return np.zeros((0, 3)), np.zeros((0, 3))
-    key = _cell_index(x, voxel_size, float(origin[0]))
-    key *= cells[1]
-    key += _cell_index(y, voxel_size, float(origin[1]))
-    key *= cells[2]
-    key += _cell_index(z, voxel_size, float(origin[2]))
-    key[~inside] = n_cells  # one sentinel cell for the points outside the box
-    n = len(key)
-    boundary = np.empty(n, dtype=bool)
-    boundary[0] = True
-    np.not_equal(key[1:], key[:-1], out=boundary[1:])
-    starts = np.flatnonzero(boundary)
-    ends = np.append(starts[1:], n) - 1
-    run_key = key[starts]
-    run_count = np.diff(np.append(starts, n))
-
-    def run_sums(values: np.ndarray) -> np.ndarray:
-        total = np.cumsum(values)[ends]
-        total[1:] -= total[:-1].copy()
-        return total
-
-    # Number the distinct run keys 0..M-1 in key order through the scratch table.
-    table = _cell_scratch(n_cells + 1)
-    order = np.arange(len(run_key), dtype=np.int32)
-    table[run_key] = order
-    keys = run_key[table[run_key] == order]  # one run per distinct key survives the scatter
-    keys.sort()
-    n_keys = len(keys)
-    table[keys] = np.arange(n_keys, dtype=np.int32)
-    group = table[run_key]
-    voxels = n_keys - 1 if keys[-1] == n_cells else n_keys  # the sentinel sorts last
-    counts = np.bincount(group, weights=run_count, minlength=n_keys)[:voxels]
-
-    def mean(values: np.ndarray) -> np.ndarray:
-        return np.bincount(group, weights=run_sums(values), minlength=n_keys)[:voxels] / counts
-
-    xyz = np.stack([mean(x), mean(y), mean(z)], axis=1)
-    if run_count.max() <= _LANE_MAX_POINTS:
-        lane_sums = run_sums(lanes)  # uint64, wraps modulo 2**64: differences are still exact
-        low = np.uint64((1 << _LANE_BITS) - 1)
-        channels = [(lane_sums >> np.uint64(_LANE_BITS * c)) & low for c in range(3)]
-    else:
-        rgba = lanes.view(np.uint16).reshape(-1, 4).astype(np.int64)
-        channels = [run_sums(rgba[:, c]) for c in range(3)]
-    if counts.max() <= _RGB_PACK_MAX_POINTS:
-        packed = (channels[0].astype(np.int64) << (2 * _RGB_PACK_BITS)) + (channels[1].astype(np.int64) << _RGB_PACK_BITS)
-        packed += channels[2].astype(np.int64)
-        sums = np.bincount(group, weights=packed.astype(np.float64), minlength=n_keys)[:voxels].astype(np.int64)
-        low_bits = (1 << _RGB_PACK_BITS) - 1
-        channel_sums = np.stack([sums >> (2 * _RGB_PACK_BITS), (sums >> _RGB_PACK_BITS) & low_bits, sums & low_bits], axis=1)
-    else:
-        channel_sums = np.stack([np.bincount(group, weights=c.astype(np.float64), minlength=n_keys)[:voxels] for c in channels], axis=1)
-    return xyz, channel_sums / counts[:, None]
+    runs = VoxelRuns(voxel_size, workspace)
+    runs.add_pixels(x, y, z, inside, lanes)
+    return runs.means()
 
 
 def voxel_downsample(
