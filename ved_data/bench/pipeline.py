@@ -200,13 +200,22 @@ def bench_pipeline(
     seed: int = 0,
     workdir: Path | None = None,
     memory_repeats: Sequence[int] = (),
+    raw: Path | None = None,
 ) -> dict[str, Any]:
     """Figures of every resolution; with `memory_repeats`, also the peak RSS of each resolution's
-    episode played that many times over (memory must not grow with the episode's length)."""
+    episode played that many times over (memory must not grow with the episode's length).
+    With `raw` (a raw root holding one episode folder `synth_000`), that episode instead of generated ones."""
     n_frames = max(10, int(round(seconds * fps)))
     figures: dict[str, Any] = {"seconds": n_frames / fps, "fps": fps, "jobs": 1, "episode_cache": str(cache)}
+    if raw is not None:
+        from ved_data.capture import discover_episodes, open_episode
+
+        episode = open_episode(discover_episodes(raw)[0])
+        resolutions = [(episode.meta.camera.width, episode.meta.camera.height)]
+        n_frames, fps = episode.num_frames, episode.meta.fps
+        figures.update({"seconds": n_frames / fps, "fps": fps, "raw": str(raw)})
     for width, height in resolutions:
-        raw_root = generated_episode(cache, width, height, n_frames, fps, seed)
+        raw_root = Path(raw) if raw is not None else generated_episode(cache, width, height, n_frames, fps, seed)
         tmp = Path(tempfile.mkdtemp(dir=workdir, prefix="ved-bench-pipeline-"))
         try:
             figures.update(bench_resolution(raw_root, tmp, width, height, n_frames))
