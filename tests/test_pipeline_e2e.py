@@ -94,3 +94,17 @@ def test_changing_voxel_size_reruns_only_canonical_and_export(example_build: dic
 
 def test_raw_data_is_never_written(example_build: dict) -> None:
     assert tree_fingerprint(EXAMPLE_RAW) == example_build["raw_before"]
+
+
+def test_depth_view_is_made_only_when_asked_and_reaches_the_dataset(example_build: dict) -> None:
+    """The canonical depth view costs a median and a patch per frame: only `--with-depth` makes it."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    plain = example_build["result"].report.episodes[0].artifact("canonical")[0]
+    assert not artifacts.ViewSequence(plain / artifacts.VIEWS_FILE).has_depth
+    result = api.canonicalize(example_build["workspace"], RunOptions(cer_design="gripper", with_depth=True))
+    assert result.report.executions()["canonical"] == len(discover_episodes(EXAMPLE_RAW))
+    views = artifacts.ViewSequence(result.report.episodes[0].artifact("canonical")[0] / artifacts.VIEWS_FILE)
+    assert views.has_depth and views.depth_mm(0).dtype == np.uint16 and views.depth_mm(0).max() > 0
+    dataset = LeRobotDataset(result.summary["repo_id"], root=result.dataset_path)
+    assert tuple(dataset[0]["observation.images.cam_depth"].shape)[-2:] == (480, 640)
