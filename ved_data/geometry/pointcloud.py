@@ -29,9 +29,9 @@ from ved_data.geometry.voxel import (
     rgb_lanes,
 )
 
-# Pixels per chunk of the frame path: every per-pixel temporary of a chunk (a few float64 arrays)
+# Pixels per chunk of the frame path: the per-pixel temporaries of a chunk (a few float64 arrays)
 # stays in the CPU's L2 cache, which on a busy machine was worth more than the ~20 extra calls.
-CHUNK_PIXELS = 16384
+CHUNK_PIXELS = 32768
 
 logger = logging.getLogger(__name__)
 
