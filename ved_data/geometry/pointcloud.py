@@ -30,7 +30,7 @@ from ved_data.geometry.voxel import (
 )
 
 # Pixels per chunk of the frame path: the per-pixel temporaries of a chunk (a few float64 arrays)
-# stays in the CPU's L2 cache, which on a busy machine was worth more than the ~20 extra calls.
+# stay in the CPU caches, which on a busy machine was worth more than the extra numpy calls.
 CHUNK_PIXELS = 32768
 
 logger = logging.getLogger(__name__)
