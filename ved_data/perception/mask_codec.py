@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import struct
 import zlib
+from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 
@@ -19,6 +21,7 @@ from ved_data.errors import VedError
 _ENCODING_MAGIC = b"VEDM"
 _ENCODING_VERSION = 1
 _HEADER = struct.Struct("<4sIIII")
+_MASK_READ_BYTES = 1 << 20
 
 
 def encode_masks(masks: np.ndarray) -> bytes:
@@ -46,3 +49,34 @@ def decode_masks(data: bytes) -> np.ndarray:
     if packed.size != (count + 7) // 8:
         raise VedError(f"decode_masks: {packed.size} packed bytes, expected {(count + 7) // 8} for {t}x{h}x{w}")
     return np.unpackbits(packed, count=count).astype(bool).reshape(t, h, w)
+
+
+def iter_decode_masks(path: Path) -> Iterator[np.ndarray]:
+    """The frames of a mask stream (`write_masks`) one (H, W) bool at a time, decompressed as they
+    are needed: a long episode's masks never sit in memory together."""
+    with open(path, "rb") as stream:
+        header = stream.read(_HEADER.size)
+        if len(header) < _HEADER.size:
+            decode_masks(header)  # raises the format's own error
+        magic, version, count, height, width = _HEADER.unpack(header)
+        if magic != _ENCODING_MAGIC or version != _ENCODING_VERSION:
+            decode_masks(header)
+        bits = height * width
+        inflate = zlib.decompressobj()
+        pending = bytearray()
+        consumed_bits = 0  # bits of `pending`'s first byte already handed out
+        for _ in range(count):
+            need = (consumed_bits + bits + 7) // 8
+            while len(pending) < need:
+                chunk = stream.read(_MASK_READ_BYTES)
+                if not chunk:
+                    pending += inflate.flush()
+                    if len(pending) < need:
+                        raise VedError(f"{path}: mask stream ends before frame {_ + 1} of {count}")
+                    break
+                pending += inflate.decompress(chunk)
+            unpacked = np.unpackbits(np.frombuffer(bytes(pending[:need]), dtype=np.uint8))
+            yield unpacked[consumed_bits:consumed_bits + bits].astype(bool).reshape(height, width)
+            end_bit = consumed_bits + bits
+            del pending[: end_bit // 8]
+            consumed_bits = end_bit % 8
