@@ -19,14 +19,17 @@ Ground truth follows docs/conventions.md; the tip points are *surface* points (s
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ved_data.synth import conditions as cond
 from ved_data.synth import scene as scene_mod
-from ved_data.synth.depth_noise import D415NoiseModel, apply_depth_noise
-from ved_data.geometry.camera import CameraIntrinsics, project_points
-from ved_data.synth.render import Lighting, render_frame, sphere_trace
+from ved_data.synth.conditions import Conditions
+from ved_data.synth.depth_noise import D415NoiseModel, apply_depth_noise, depth_sigma
+from ved_data.geometry.camera import CameraIntrinsics, project_points, ray_grid
+from ved_data.synth.render import Lighting, RenderStyle, Sleeve, render_frame, sphere_trace
 from ved_data.synth.sdf_hand import FLATTEN, HandSDF, build_hand_sdf
 from ved_data.synth.skeleton import (
     FINGER_KEYPOINTS,
@@ -88,6 +91,8 @@ class SynthEpisodeConfig:
     n_distractors: int = 2
     phase_fractions: tuple[float, float, float, float, float] = (0.30, 0.14, 0.30, 0.12, 0.14)
     lighting: Lighting = field(default_factory=Lighting)
+    conditions: Conditions = field(default_factory=Conditions)
+    """Hard real-capture conditions to reproduce (synth/conditions.py); all off by default."""
 
     def __post_init__(self) -> None:
         if self.hand_side not in ("right", "left"):
@@ -135,6 +140,14 @@ class SynthEpisode:
     object_size: np.ndarray
     T_world_cam: np.ndarray
     hand_side: str
+    object_mask: np.ndarray
+    """(T, H, W) bool: pixels showing the grasped object (nothing in front of it)."""
+    forearm_mask: np.ndarray
+    """(T, H, W) bool: the forearm part of `mask` (FOREARM_PART_START_M or more up the arm)."""
+    invalid_depth: np.ndarray
+    """(T, H, W) bool: a surface is there but depth_m has no reading (holes, bands, shadows)."""
+    flying_depth: np.ndarray
+    """(T, H, W) bool: depth_m has a reading off the true surface (flying / mixed pixels)."""
     skeletons_cam: list[HandSkeleton] = field(repr=False, default_factory=list)
 
     @property
@@ -231,9 +244,12 @@ def _sample_scene(config: SynthEpisodeConfig, rng: np.random.Generator):
     Returns (scene, object start, object goal, horizontal view direction, horizontal image-right
     direction, sampled hand distance).
     """
+    small = config.conditions.small_held_object
     kind = config.object_kind or ("box" if rng.random() < 0.6 else "cylinder")
-    width = rng.uniform(*config.object_width_range)
-    height = rng.uniform(*config.object_height_range)
+    width = rng.uniform(*(cond.SMALL_OBJECT_WIDTH_RANGE if small else config.object_width_range))
+    height = rng.uniform(*(cond.SMALL_OBJECT_HEIGHT_RANGE if small else config.object_height_range))
+    if small:
+        kind = "box"  # a foam block
     size = np.array([width, width if kind == "cylinder" else rng.uniform(0.03, 0.05), height])
     palette = rng.permutation(len(scene_mod.OBJECT_PALETTE))
 
@@ -253,8 +269,10 @@ def _sample_scene(config: SynthEpisodeConfig, rng: np.random.Generator):
     cam_pos = target - distance * np.array([view_h[0] * np.cos(elevation), view_h[1] * np.cos(elevation), -np.sin(elevation)])
     T_world_cam = scene_mod.look_at(cam_pos, target)
 
-    grasped = scene_mod.SceneObject(kind, size, scene_mod.OBJECT_PALETTE[palette[0]],
-                                    _pose(_rot_z(rng.uniform(-0.3, 0.3)), start))
+    condition_rng = np.random.default_rng([config.seed, cond.CONDITION_STREAM])
+    albedo = (cond.FOAM_PALETTE[condition_rng.integers(len(cond.FOAM_PALETTE))] if small
+              else scene_mod.OBJECT_PALETTE[palette[0]])
+    grasped = scene_mod.SceneObject(kind, size, albedo, _pose(_rot_z(rng.uniform(-0.3, 0.3)), start))
     objects = [grasped]
     for i in range(config.n_distractors):
         for _ in range(50):
@@ -272,7 +290,8 @@ def _sample_scene(config: SynthEpisodeConfig, rng: np.random.Generator):
             _pose(_rot_z(rng.uniform(0, np.pi)), np.array([pos[0], pos[1], d_size[2] / 2]))))
     scene = scene_mod.TabletopScene(
         T_world_cam, objects, scene_mod.smooth_noise_texture(rng), wood_angle=rng.uniform(0, np.pi),
-        wall_normal_world=-view_h, wall_point_world=target + view_h * scene_mod.WALL_DISTANCE - [0, 0, target[2]])
+        wall_normal_world=-view_h, wall_point_world=target + view_h * scene_mod.WALL_DISTANCE - [0, 0, target[2]],
+        wall_albedo=cond.WHITE_WALL_ALBEDO if config.conditions.overexposed else scene_mod.WALL_ALBEDO)
     return scene, start, goal, view_h, right_h, distance
 
 
@@ -332,8 +351,13 @@ def _script(config, rng, scene, start, goal, view_h, right_h) -> tuple[_Script, 
     move = goal - start
     T_place = _pose(_rot_z(yaw_change) @ T_grasp[:3, :3], T_grasp[:3, 3] + move)
     T_place[:3, 3] = _rot_z(yaw_change) @ (T_grasp[:3, 3] - start) + goal  # rotate about the object
-    T_begin = _pose(_rot_z(rng.uniform(-0.3, 0.3)) @ T_grasp[:3, :3],
-                    T_grasp[:3, 3] + arm_h * rng.uniform(0.08, 0.14) + up * rng.uniform(0.10, 0.15))
+    begin_yaw = rng.uniform(-0.3, 0.3)  # the draws keep the order of the one-line original
+    back, rise = rng.uniform(0.08, 0.14), rng.uniform(0.10, 0.15)
+    if config.conditions.arm_from_border:  # start with the hand out of view, up the arm's way in
+        entry_rng = np.random.default_rng([config.seed, cond.CONDITION_STREAM, 1])
+        back = entry_rng.uniform(*cond.BORDER_ENTRY_DISTANCE_RANGE_M)
+        rise = entry_rng.uniform(*cond.BORDER_ENTRY_RISE_RANGE_M)
+    T_begin = _pose(_rot_z(begin_yaw) @ T_grasp[:3, :3], T_grasp[:3, 3] + arm_h * back + up * rise)
     T_pregrasp = _pose(T_grasp[:3, :3], T_grasp[:3, 3] + up * 0.05 + arm_h * 0.02)
     T_end = _pose(_rot_z(rng.uniform(-0.3, 0.3)) @ T_place[:3, :3],
                   T_place[:3, 3] + arm_h * rng.uniform(0.06, 0.12) + up * rng.uniform(0.10, 0.14))
@@ -442,8 +466,20 @@ def _dolly_to_distance(scene: scene_mod.TabletopScene, script: _Script, distance
     return replace(scene, T_world_cam=T_world_cam)
 
 
-def render_episode(config: SynthEpisodeConfig) -> SynthEpisode:
-    """Render a whole episode deterministically from its config."""
+def _condition_style(config: SynthEpisodeConfig, skeleton_cam: HandSkeleton, cuff_start: float,
+                     sleeve_albedo: np.ndarray) -> RenderStyle:
+    conditions = config.conditions
+    sleeve = (Sleeve(skeleton_cam.keypoints[0], skeleton_cam.forearm_dir, cuff_start, sleeve_albedo)
+              if conditions.detached_forearm else None)
+    return RenderStyle(exposure=cond.OVEREXPOSURE_GAIN if conditions.overexposed else 1.0, sleeve=sleeve)
+
+
+def render_episode(config: SynthEpisodeConfig, frames: Sequence[int] | None = None) -> SynthEpisode:
+    """Render an episode deterministically from its config.
+
+    frames: render only these frame indices (the episode then holds just them, in this order;
+    each is exactly the frame the whole episode would have): for quick looks and tests.
+    """
     rng = np.random.default_rng(config.seed)
     camera = config.camera
     scene, start, goal, view_h, right_h, distance = _sample_scene(config, rng)
@@ -451,8 +487,19 @@ def render_episode(config: SynthEpisodeConfig) -> SynthEpisode:
     scene = _dolly_to_distance(scene, script, distance)
     T_cam_world = scene.T_cam_world
     offsets = _keypoint_surface_offsets(HandShape())
+    frame_ids = list(range(config.n_frames)) if frames is None else [int(f) for f in frames]
+    if any(not 0 <= f < config.n_frames for f in frame_ids):
+        raise ValueError(f"frames must lie in [0, {config.n_frames}), got {frame_ids}")
+    conditions = config.conditions
+    shape = HandShape(forearm_length=cond.BORDER_FOREARM_LENGTH_M) if conditions.arm_from_border else HandShape()
+    episode_rng = np.random.default_rng([config.seed, cond.CONDITION_STREAM, 2])
+    cuff_start = episode_rng.uniform(*cond.CUFF_START_RANGE_M)
+    cuff_width = episode_rng.uniform(*cond.CUFF_WIDTH_RANGE_M)
+    sleeve_albedo = cond.SLEEVE_PALETTE[episode_rng.integers(len(cond.SLEEVE_PALETTE))]
+    noise_model = config.depth_noise_model or D415NoiseModel()
+    rays = np.stack([*ray_grid(camera), np.ones((camera.height, camera.width))], axis=-1)
 
-    n, h, w = config.n_frames, camera.height, camera.width
+    n, h, w = len(frame_ids), camera.height, camera.width
     color = np.zeros((n, h, w, 3), np.uint8)
     depth = np.zeros((n, h, w), np.float32)
     mask = np.zeros((n, h, w), bool)
@@ -465,17 +512,33 @@ def render_episode(config: SynthEpisodeConfig) -> SynthEpisode:
     T_cam_gripper = np.zeros((n, 4, 4))
     width = np.zeros(n)
     T_cam_object = np.zeros((n, 4, 4))
+    object_mask = np.zeros((n, h, w), bool)
+    forearm_mask = np.zeros((n, h, w), bool)
+    invalid_depth = np.zeros((n, h, w), bool)
+    flying_depth = np.zeros((n, h, w), bool)
     skeletons = []
-    for t in range(n):
-        frame_rng = np.random.default_rng([config.seed, t])
-        skeleton = pose_hand(replace(base_pose, pinch_closure=float(script.closure[t])), config.hand_side)
-        skeleton_cam = skeleton.transformed(T_cam_world @ script.T_world_hand[t])
+    for t, frame_index in enumerate(frame_ids):
+        frame_rng = np.random.default_rng([config.seed, frame_index])
+        skeleton = pose_hand(replace(base_pose, pinch_closure=float(script.closure[frame_index])), config.hand_side, shape)
+        skeleton_cam = skeleton.transformed(T_cam_world @ script.T_world_hand[frame_index])
         sdf = build_hand_sdf(skeleton_cam)
-        frame_scene = scene_mod.with_object_pose(scene, 0, script.T_world_object[t])
-        frame = render_frame(camera, frame_scene, sdf, config.lighting, frame_rng)
-        color[t], mask[t] = frame.color, frame.mask
-        depth[t] = (apply_depth_noise(frame.depth_m, frame.color, camera.fx, frame_rng, config.depth_noise_model)
-                    if config.depth_noise else frame.depth_m)
+        frame_scene = scene_mod.with_object_pose(scene, 0, script.T_world_object[frame_index])
+        style = _condition_style(config, skeleton_cam, cuff_start, sleeve_albedo)
+        frame = render_frame(camera, frame_scene, sdf, config.lighting, frame_rng, style)
+        color[t], mask[t], object_mask[t] = frame.color, frame.mask, frame.object_mask
+        sensed = (apply_depth_noise(frame.depth_m, frame.color, camera.fx, frame_rng, config.depth_noise_model)
+                  if config.depth_noise else frame.depth_m)
+        axial = cond.arm_axial_coordinate(frame.hand_depth_m, rays, cond.ArmFrame(skeleton_cam.keypoints[0], skeleton_cam.forearm_dir))
+        forearm_mask[t] = cond.forearm_pixels(frame.mask, axial)
+        condition_rng = np.random.default_rng([config.seed, frame_index, cond.CONDITION_STREAM])
+        if conditions.silhouette_band:
+            sensed = cond.silhouette_band_depth(sensed, frame.mask, forearm_mask[t], frame.hand_depth_m,
+                                                frame.scene_depth_m, condition_rng)
+        if conditions.detached_forearm:
+            sensed = np.where(cond.cuff_band(frame.mask, axial, cuff_start, cuff_width), 0.0, sensed).astype(np.float32)
+        depth[t] = sensed
+        sigma = depth_sigma(frame.depth_m, camera.fx, noise_model) if config.depth_noise else np.zeros((h, w))
+        invalid_depth[t], flying_depth[t] = cond.depth_artifact_truth(frame.depth_m, sensed, sigma)
         keypoints_cam[t] = skeleton_cam.keypoints
         keypoints_2d[t] = project_points(skeleton_cam.keypoints, camera)[0]
         visible[t] = keypoint_visibility(keypoints_cam[t], keypoints_2d[t], frame.depth_m, frame.mask, offsets)
@@ -487,7 +550,7 @@ def render_episode(config: SynthEpisodeConfig) -> SynthEpisode:
         tips_visible[t] = inside & frame.mask[uvc[:, 1], uvc[:, 0]] & (
             np.abs(frame.depth_m[uvc[:, 1], uvc[:, 0]] - tips[t, :, 2]) < TIP_VISIBLE_TOLERANCE)
         T_cam_gripper[t], width[t] = gripper_frame(tips[t], keypoints_cam[t])
-        T_cam_object[t] = T_cam_world @ script.T_world_object[t]
+        T_cam_object[t] = T_cam_world @ script.T_world_object[frame_index]
         skeletons.append(skeleton_cam)
     wrist_z = keypoints_cam[:, 0, 2]
     lo, hi = config.distance_range
@@ -497,7 +560,7 @@ def render_episode(config: SynthEpisodeConfig) -> SynthEpisode:
     return SynthEpisode(
         config=config,
         camera=camera,
-        timestamps=np.arange(n) / config.fps,
+        timestamps=np.asarray(frame_ids, dtype=np.float64) / config.fps,
         color=color,
         depth_m=depth,
         mask=mask,
@@ -509,11 +572,15 @@ def render_episode(config: SynthEpisodeConfig) -> SynthEpisode:
         fingertip_centre_cam=centres.astype(np.float32),
         T_cam_gripper=T_cam_gripper.astype(np.float32),
         gripper_width=width.astype(np.float32),
-        phase=script.phase,
+        phase=script.phase[frame_ids],
         T_cam_object=T_cam_object.astype(np.float32),
         object_kind=scene.objects[0].kind,
         object_size=scene.objects[0].size.astype(np.float32),
         T_world_cam=scene.T_world_cam.astype(np.float32),
         hand_side=config.hand_side,
+        object_mask=object_mask,
+        forearm_mask=forearm_mask,
+        invalid_depth=invalid_depth,
+        flying_depth=flying_depth,
         skeletons_cam=skeletons,
     )

@@ -56,16 +56,39 @@ class Lighting:
     ambient: float = 0.22
 
 
+@dataclass(frozen=True)
+class Sleeve:
+    """A fabric sleeve over the forearm from `start_m` along it (camera frame), Lambert-shaded."""
+
+    wrist: np.ndarray
+    forearm_dir: np.ndarray
+    start_m: float
+    albedo: np.ndarray
+
+
+@dataclass(frozen=True)
+class RenderStyle:
+    """Optional departures from the plain look (the hard conditions of synth/conditions.py)."""
+
+    exposure: float = 1.0
+    """Linear gain before sRGB encoding; above 1 clips bright skin to near-white."""
+    sleeve: Sleeve | None = None
+
+
 @dataclass
 class RenderedFrame:
     """One rendered view. color (H, W, 3) uint8 sRGB; depth_m (H, W) float32 (0 = no hit);
     mask (H, W) bool embodiment mask; hand_depth_m (H, W) float32 hand surface z (inf where the
-    ray misses the hand, whether or not something hides it)."""
+    ray misses the hand, whether or not something hides it); scene_depth_m (H, W) float32 z of
+    the scene behind the hand (0 = no hit); object_mask (H, W) bool pixels that show the grasped
+    object (scene object 0) in front of everything else."""
 
     color: np.ndarray
     depth_m: np.ndarray
     mask: np.ndarray
     hand_depth_m: np.ndarray
+    scene_depth_m: np.ndarray
+    object_mask: np.ndarray
 
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:
@@ -227,8 +250,10 @@ def render_frame(
     hand_sdf: HandSDF,
     lighting: Lighting,
     rng: np.random.Generator,
+    style: RenderStyle | None = None,
 ) -> RenderedFrame:
     """Render one RGB-D frame of the hand in the scene (everything in the camera frame)."""
+    style = style or RenderStyle()
     h, w = camera.height, camera.width
     ray_x, ray_y = ray_grid(camera)
     dirs = np.stack([ray_x.reshape(-1), ray_y.reshape(-1), np.ones(ray_x.size)], axis=-1)
@@ -284,11 +309,26 @@ def render_frame(
             + lighting.fill_intensity * _wrapped_lambert(hnormals @ fill, WRAP_RGB)
         )
         linear[hsel] = skin * shade
+        if style.sleeve is not None:
+            sl = style.sleeve
+            covered = (hpoints - sl.wrist) @ sl.forearm_dir >= sl.start_m
+            fabric = (
+                lighting.ambient
+                + lighting.key_intensity * np.clip(hnormals[covered] @ key, 0, None) * hlit[covered]
+                + lighting.fill_intensity * np.clip(hnormals[covered] @ fill, 0, None)
+            )
+            linear[hsel[covered]] = sl.albedo[None] * fabric[:, None]
 
+    if style.exposure != 1.0:
+        linear *= style.exposure
+    object_mask = np.zeros(h * w, dtype=bool)
+    object_mask[sel] = material == scene_mod.MATERIAL_FIRST_OBJECT
     color = np.round(linear_to_srgb(linear) * 255.0).astype(np.uint8).reshape(h, w, 3)
     return RenderedFrame(
         color=color,
         depth_m=depth.reshape(h, w).astype(np.float32),
         mask=mask.reshape(h, w),
         hand_depth_m=z_hand.reshape(h, w).astype(np.float32),
+        scene_depth_m=np.where(scene_found, z_scene, 0.0).reshape(h, w).astype(np.float32),
+        object_mask=object_mask.reshape(h, w),
     )

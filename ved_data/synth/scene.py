@@ -12,7 +12,7 @@ with +z along the object's vertical axis. Everything is triangles, so Open3D's
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -79,6 +79,7 @@ class TabletopScene:
     wood_angle: float = 0.0
     wall_normal_world: np.ndarray = field(default_factory=lambda: np.array([0.0, -1.0, 0.0]))
     wall_point_world: np.ndarray = field(default_factory=lambda: np.array([0.0, WALL_DISTANCE, 0.0]))
+    wall_albedo: np.ndarray = field(default_factory=lambda: WALL_ALBEDO.copy())
 
     @property
     def T_cam_world(self) -> np.ndarray:
@@ -195,7 +196,7 @@ def albedo(scene: TabletopScene, material: np.ndarray, points_world: np.ndarray)
     if wall.any():
         pts = points_world[wall]
         t = _sample_texture(scene.noise_texture, pts[:, 0] * 0.3 + pts[:, 1] * 0.3, pts[:, 2] * 0.3)
-        out[wall] = WALL_ALBEDO * (0.9 + 0.2 * t)[:, None]
+        out[wall] = scene.wall_albedo * (0.9 + 0.2 * t)[:, None]
     for i, obj in enumerate(scene.objects):
         sel = material == MATERIAL_FIRST_OBJECT + i
         if sel.any():
@@ -215,8 +216,7 @@ def with_object_pose(scene: TabletopScene, index: int, T_world_object: np.ndarra
     objects = list(scene.objects)
     o = objects[index]
     objects[index] = SceneObject(o.kind, o.size, o.albedo, T_world_object)
-    return TabletopScene(scene.T_world_cam, objects, scene.noise_texture, scene.wood_angle,
-                         scene.wall_normal_world, scene.wall_point_world)
+    return replace(scene, objects=objects)
 
 
 def scene_triangles(scene: TabletopScene) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:

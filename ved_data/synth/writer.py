@@ -38,6 +38,7 @@ DEPTH_DIR = "depth"
 GROUND_TRUTH_DIR = "ground_truth"
 GROUND_TRUTH_FILE = "ground_truth.npz"
 MASKS_FILE = "masks.npz"
+PIXELS_FILE = "pixels.npz"
 GROUND_TRUTH_README = "README.txt"
 FRAME_NAME = "{:06d}.{}"
 PNG_COMPRESSION = 9
@@ -75,6 +76,20 @@ masks.npz
                        Unpack: np.unpackbits(mask_packed)[:prod(mask_shape)].reshape(mask_shape)
 """
 
+PIXELS_README_TEXT = """\
+pixels.npz (per-pixel ground truth beyond the embodiment mask; same packing as masks.npz,
+  every array (T,H,W) bool, shape in `shape`)
+  object_mask_packed   pixels that show the grasped object with nothing in front of it.
+  forearm_mask_packed  the forearm part of the embodiment mask: hand-surface points 2 cm or more
+                       from the wrist along the forearm (the rest of the mask is the hand).
+  invalid_depth_packed a surface is there (clean render) but the depth image has no reading:
+                       sensor holes, stereo shadows, the bands of the hard conditions.
+  flying_depth_packed  the depth image has a reading off the true surface by more than
+                       max(1 cm, 4 sigma of the sensor noise at that depth): flying / mixed pixels.
+  conditions           names of the hard conditions the episode was rendered with
+                       (ved_data.synth.conditions; empty = a plain episode).
+"""
+
 
 def save_npz_deterministic(path: Path, arrays: dict[str, np.ndarray]) -> None:
     """np.savez_compressed equivalent whose bytes depend on the arrays only (fixed zip times)."""
@@ -108,10 +123,13 @@ def depth_to_units(depth_m: np.ndarray) -> np.ndarray:
 
 
 def write_episode(episode: SynthEpisode, folder: Path, color_format: str = "png",
-                  jpeg_quality: int = JPEG_QUALITY) -> None:
+                  jpeg_quality: int = JPEG_QUALITY, pixel_truth: bool | None = None) -> None:
     """Write `episode` into `folder` (created) in the raw capture format + ground truth.
 
     color_format: "png" (lossless) or "jpg" (JPEG at jpeg_quality ≥ 90, for size budgets).
+    pixel_truth: also write ground_truth/pixels.npz (held-object mask, forearm part, invalid and
+    flying depth). None = only when the episode has a hard condition on, so that plain episodes
+    (the bundled example) keep exactly the files they always had.
     """
     if not 90 <= jpeg_quality <= 100:
         raise ValueError(f"jpeg_quality must be in [90, 100], got {jpeg_quality}")
@@ -160,7 +178,16 @@ def write_episode(episode: SynthEpisode, folder: Path, color_format: str = "png"
         "mask_packed": np.packbits(episode.mask.reshape(-1)),
         "mask_shape": np.array(episode.mask.shape, dtype=np.int64),
     })
-    (gt_dir / GROUND_TRUTH_README).write_text(GROUND_TRUTH_README_TEXT)
+    readme = GROUND_TRUTH_README_TEXT
+    if pixel_truth or (pixel_truth is None and episode.config.conditions.any):
+        save_npz_deterministic(gt_dir / PIXELS_FILE, {
+            **{f"{name}_packed": np.packbits(getattr(episode, name).reshape(-1))
+               for name in ("object_mask", "forearm_mask", "invalid_depth", "flying_depth")},
+            "shape": np.array(episode.mask.shape, dtype=np.int64),
+            "conditions": np.array(episode.config.conditions.active, dtype=str),
+        })
+        readme += PIXELS_README_TEXT
+    (gt_dir / GROUND_TRUTH_README).write_text(readme)
     logger.info("wrote %d frames to %s", episode.n_frames, folder)
 
 
@@ -169,6 +196,22 @@ def load_masks(folder: Path) -> np.ndarray:
     with np.load(Path(folder) / GROUND_TRUTH_DIR / MASKS_FILE) as data:
         shape = tuple(int(s) for s in data["mask_shape"])
         return np.unpackbits(data["mask_packed"])[: int(np.prod(shape))].reshape(shape).astype(bool)
+
+
+def load_pixel_truth(folder: Path) -> dict[str, np.ndarray] | None:
+    """The per-pixel ground truth of pixels.npz as (T, H, W) bool arrays keyed object_mask,
+    forearm_mask, invalid_depth, flying_depth, plus `conditions` (tuple of names); None when the
+    episode has no pixels.npz (plain episodes written without pixel_truth)."""
+    path = Path(folder) / GROUND_TRUTH_DIR / PIXELS_FILE
+    if not path.is_file():
+        return None
+    with np.load(path) as data:
+        shape = tuple(int(s) for s in data["shape"])
+        count = int(np.prod(shape))
+        out: dict = {name[: -len("_packed")]: np.unpackbits(data[name], count=count).astype(bool).reshape(shape)
+                     for name in data.files if name.endswith("_packed")}
+        out["conditions"] = tuple(str(c) for c in data["conditions"])
+    return out
 
 
 EPISODE_DIR = "episode_{:03d}"
