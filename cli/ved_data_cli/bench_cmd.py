@@ -37,12 +37,14 @@ def hands(
     seed: int = typer.Option(0),
     fps: float = FpsOpt,
     with_example: bool = typer.Option(True, "--with-example/--no-example", help="Also score examples/raw."),
+    conditions: int = typer.Option(1, help="Episodes per hard real-capture condition group (6 groups; 0 = none)."),
     as_json: bool = JsonOpt,
 ) -> None:
-    """Detection rate, 2-D/3-D landmark error, grasp-point error, mask IoU, per-frame stage time."""
+    """Detection rate, landmark/grasp-point error, mask IoU, arm coverage, held-object loss (overall and per condition)."""
     from ved_data.bench.hands import bench_hands
 
-    figures = bench_hands(episodes, frames, noise, seed, fps, EXAMPLE_RAW if with_example else None)
+    figures = bench_hands(episodes, frames, noise, seed, fps, EXAMPLE_RAW if with_example else None,
+                          condition_episodes=conditions)
     _show("bench hands", figures, as_json)
 
 

@@ -75,7 +75,7 @@ FOREARM_PART_START_M = 0.02
 
 # arm_from_border
 BORDER_FOREARM_LENGTH_M = 0.65
-BORDER_ENTRY_DISTANCE_RANGE_M = (0.30, 0.38)
+BORDER_ENTRY_DISTANCE_RANGE_M = (0.42, 0.50)
 """How far back along the arm (and 0.12-0.16 m up) the approach starts."""
 BORDER_ENTRY_RISE_RANGE_M = (0.12, 0.16)
 
