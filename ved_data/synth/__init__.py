@@ -7,8 +7,15 @@ detects) sphere-traced over a textured tabletop, grasping and moving an object.
     config = SynthEpisodeConfig(seed=0, n_frames=36)
     episode = render_episode(config)
     write_episode(episode, Path("raw/episode_000"))
+
+Hard conditions of real captures (a forearm not depth-connected to the hand, a small held
+object, overexposed skin, invalid/flying depth on the arm's silhouette, an arm entering from the
+border) are switched on per episode with `SynthEpisodeConfig(conditions=Conditions(...))`; see
+synth/conditions.py. `write_static_camera_episode` writes a small cached static-camera episode
+for tests (synth/static_camera.py).
 """
 
+from ved_data.synth.conditions import CONDITION_NAMES, Conditions
 from ved_data.synth.depth_noise import D415NoiseModel, apply_depth_noise
 from ved_data.synth.episode import (
     PHASE_NAMES,
@@ -19,10 +26,13 @@ from ved_data.synth.episode import (
 )
 from ved_data.geometry.camera import CameraIntrinsics
 from ved_data.synth.skeleton import HandPose, HandShape, pose_hand
-from ved_data.synth.writer import generate_dataset, load_masks, write_episode
+from ved_data.synth.static_camera import static_camera_config, write_static_camera_episode
+from ved_data.synth.writer import generate_dataset, load_masks, load_pixel_truth, write_episode
 
 __all__ = [
+    "CONDITION_NAMES",
     "CameraIntrinsics",
+    "Conditions",
     "D415NoiseModel",
     "HandPose",
     "HandShape",
@@ -33,7 +43,10 @@ __all__ = [
     "generate_dataset",
     "gripper_frame",
     "load_masks",
+    "load_pixel_truth",
     "pose_hand",
     "render_episode",
+    "static_camera_config",
     "write_episode",
+    "write_static_camera_episode",
 ]
