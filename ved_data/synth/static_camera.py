@@ -18,8 +18,15 @@ Use in a test::
     # then check that no pixel with truth[broken] reaches another frame's canonical view.
 
 `ground_truth/pixels.npz` (`load_pixel_truth`) adds the held object's mask and which pixels
-carry invalid or flying depth; `ground_truth/ground_truth.npz` holds `phase` (the hand is out of
-view or entering in the first approach frames, holds the object in grasp/transport/release).
+carry invalid or flying depth; `ground_truth/ground_truth.npz` holds `phase` (approach frames
+0-5, grasp 6-9, transport 10-15, release 16-19, retreat 20-23 at the default 24 frames).
+
+What the default episode shows (seed 3, 320x240, checked with MediaPipe's HandLandmarker in
+VIDEO mode): frames 0-1 have no embodiment pixel at all (clean background for every pixel the
+hand later covers), in frame 2 the fingers enter at the top border (~1,100 px) and MediaPipe does
+not find the hand yet, from frame 3 on it does in every frame (2-D error 3-6 px). So a test
+that demands "no embodiment pixel reaches the canonical view" must allow for frame 2 (or use
+frames >= 3), unless the pipeline masks an undetected entering arm.
 """
 
 from __future__ import annotations
