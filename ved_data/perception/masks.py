@@ -1,48 +1,60 @@
 """Embodiment masks: the pixels of the human hand and forearm, to be removed from the point cloud.
 
 Why: embodiment canonicalization deletes the hand's own points before the canonical gripper is
-drawn in; points left on the hand teach the policy human morphology, points taken off a grasped
-object delete task geometry. The paper used SAM2; with no such weights here the default is a
-depth method that needs only the landmarks we already have:
+drawn in; points left on the arm teach the policy human morphology, points taken off a grasped
+object delete task geometry (the worse failure). The paper used SAM2; with no such weights here
+the default is a depth-and-colour method that needs only the landmarks we already have. On real
+sensor captures the earlier, purely geometric version missed forearms (a cone along the hand's
+axis does not follow a flexed wrist) and cut into held objects (a 2 cm bound around the finger
+bones reaches the object's face); each step below answers one of those failures:
 
-1. **Where the hand may be (3D bound).** A pixel is *allowed* when its back-projected point lies
-   within ``finger_bound_m`` of a finger bone or ``palm_bound_m`` of a palm bone of the 3D hand
-   skeleton, or inside a forearm cone that starts at the wrist and runs away from the fingers
-   (wrist minus middle-MCP direction) for ``forearm_length_m`` (``None``: to the image border).
-   A grasped object touches the fingers but lies *ahead* of them, so the bound stops the fill
-   from swallowing it (or the table under it).
-2. **What is connected to it (depth continuity).** ``cv2.floodFill`` on the float depth image,
+1. **Bridge depth holes** (:func:`~ved_data.perception.depth_holes.bridge_depth_holes`): invalid
+   pixels within ``hole_bridge_px`` of a measurement take its depth, so the fill crosses the
+   invalid bands real sensors leave on the wrist and the arm's silhouette.
+2. **What is connected to the hand (depth continuity).** ``cv2.floodFill`` on the (bridged) depth,
    4-connected, neighbour steps below ``depth_step_m``, from seeds at the landmark pixels whose
-   depth agrees with the 3D landmark, never entering disallowed pixels. A body or wall behind
-   the hand is separated by its depth jump, not by the bound. (A first, unbounded fill finds the
-   pixels reachable at all, so the 3D bound is only evaluated on those.)
-3. **Margin.** The region is dilated with a ``dilation_px`` x ``dilation_px`` square kernel
-   (:data:`MASK_DILATION_PX` = 10, the paper's "kernel size of 10"), which also covers the
-   flying pixels and holes on the silhouette.
+   depth agrees with the 3D landmark. A body or wall behind the hand is separated by its depth
+   jump.
+3. **The hand: near the skeleton, and skin.** A connected pixel belongs to the hand when its
+   point lies within ``finger_bound_m`` / ``palm_bound_m`` of a bone of the 3D skeleton *and*
+   either its chroma fits the skin sampled this frame on the bones themselves
+   (:mod:`~ved_data.perception.skin_model`) or it lies inside the finger itself (joint radius +
+   ``surface_margin_m``). A held object touches the fingers but is not skin: the mask stops at
+   the hand's surface. (Depth-only input keeps every bounded pixel: nothing else tells a
+   fingertip from the object it presses on.)
+4. **The arm: traced, not assumed** (:func:`~ved_data.perception.arm_tracing.trace_arm`): from the
+   wrist, slab by slab along a slowly turning axis through the connected region, to the image
+   border or the body; the grasp zone is never part of it.
+5. **Silhouette.** Invalid or mixed ("flying") depth pixels within ``silhouette_band_px`` of the
+   arm join the mask: they carry the arm's colour and would put arm-coloured points anywhere
+   between the arm and the background. Near or inside the hand they join it only when their
+   colour is skin (an unmeasured patch of the held object stays).
+6. **Margin.** The region is dilated with a ``dilation_px`` square kernel (:data:`MASK_DILATION_PX`
+   = 10, the paper's "kernel size of 10"), except into pixels of the grasp zone (within
+   ``grasp_zone_m`` of the thumb-index midpoint) whose colour is not skin: the held object.
 
 When the 3D landmarks are missing but 2D ones exist, the mask falls back to the dilated convex
 hull of the 2D landmarks (``MaskInfo.method == 'landmark_hull'``; no forearm).
 
-Storage (:func:`encode_masks` / :func:`decode_masks`): a ``(T, H, W)`` bool stack is bit-packed
-row-major with ``np.packbits`` and compressed with ``zlib`` (level 6) behind a 16-byte header
-(magic ``VEDM``, format version, T, H, W as little-endian uint32). Masks are large uniform
-regions, so this is typically 100-400x smaller than the raw bools and needs no image codec.
+Storage: :mod:`ved_data.perception.mask_codec` (re-exported here as ``encode_masks`` / ``decode_masks``).
 """
 
 from __future__ import annotations
 
 import logging
-import struct
-import zlib
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
 from ved_data.errors import VedError
+from ved_data.perception.arm_tracing import ArmTraceConfig, trace_arm
+from ved_data.perception.depth_holes import bridge_depth_holes
 from ved_data.perception.landmarks import NUM_LANDMARKS
-from ved_data.perception.lifting import check_intrinsics
+from ved_data.perception.mask_codec import decode_masks, encode_masks  # noqa: F401 (re-exported)
+from ved_data.perception.lifting import HAND_JOINT_RADIUS_M, check_intrinsics, sample_landmark_depth
+from ved_data.perception.skin_model import fit_skin_model, skin_compatible, to_ycrcb
 
 logger = logging.getLogger(__name__)
 
@@ -56,9 +68,12 @@ PALM_CROSS_BONES = ((5, 9), (9, 13), (13, 17), (1, 5))
 PALM_CHILDREN = frozenset({1, 2, 5, 9, 13, 17})
 MIDDLE_MCP = 9
 WRIST = 0
-_ENCODING_MAGIC = b"VEDM"
-_ENCODING_VERSION = 1
-_HEADER = struct.Struct("<4sIIII")
+THUMB_TIP = 4
+INDEX_TIP = 8
+#: Half-size (pixels) of the window where the wrist's surface depth is read.
+WRIST_WINDOW_PX = 7
+#: Kernel (pixels) of the closing that fills colour-test holes inside the traced arm.
+ARM_CLOSING_PX = 15
 
 
 @dataclass
@@ -73,12 +88,37 @@ class MaskConfig:
     """Largest distance of a hand point from a finger bone (finger radius + landmark error)."""
     palm_bound_m: float = 0.03
     """Largest distance of a hand point from a palm bone."""
-    forearm_radius_m: float = 0.05
-    """Forearm cone radius at the wrist."""
-    forearm_flare: float = 0.35
-    """Growth of the cone radius per metre along the forearm (absorbs wrist flexion)."""
-    forearm_length_m: float | None = None
-    """How far the cone runs from the wrist; ``None`` follows it to the image border."""
+    surface_margin_m: float = 0.004
+    """A point within a joint's radius plus this of a bone is inside the finger whatever its colour."""
+    grasp_zone_m: float = 0.06
+    """Radius around the thumb-index midpoint where a held object may touch the hand; the arm
+    never enters it and non-skin pixels there are never added by the dilation."""
+    skin_max_distance: float = 3.0
+    """Chroma distance (Mahalanobis, in sample standard deviations) within which a pixel is skin."""
+    finger_skin_max_distance: float = 6.0
+    """The same, for pixels inside a finger's own radius of its bone."""
+    hole_bridge_px: int = 12
+    """Invalid depth pixels this close to a measurement take its depth, so the fill crosses them."""
+    silhouette_band_px: int = 12
+    """Invalid or mixed-depth pixels this close to the traced arm belong to the mask."""
+    arm_radius_m: float = 0.045
+    """Largest distance of an arm point from the traced axis at the wrist (it grows 10 cm per metre)."""
+    arm_max_fill: float = 0.85
+    """The trace ends at a slab filled out to this fraction of the radius: a wide surface, not an arm."""
+    arm_max_length_m: float = 0.9
+    """Longest traced arm (wrist to shoulder)."""
+    arm_max_turn_deg: float = 30.0
+    """Largest turn of the traced axis per 4 cm step."""
+    trace_arm: bool = True
+    """Follow the forearm from the wrist; False masks the hand alone."""
+    work_width_px: int = 640
+    """Wider frames are masked at this width and the mask scaled back (nearest): the mask's
+    geometry is centimetres and its margin 10 px, so a 720p or 1080p frame need not pay 3-7x
+    the pixel work of a 640-wide one. 0 = always full resolution."""
+    skeleton_front_m: float = 0.08
+    """A joint's measured skin depth may lie this far in front of its lifted position and still be used."""
+    skeleton_back_m: float = 0.03
+    """...or this far behind it."""
     seed_tolerance_m: float = 0.04
     """A landmark pixel seeds the fill only if its depth is within this of the 3D landmark's z."""
     seed_search_radius_px: int = 2
@@ -89,6 +129,14 @@ class MaskConfig:
         if self.dilation_px < 0 or self.depth_step_m <= 0:
             raise VedError(f"MaskConfig: dilation_px >= 0 and depth_step_m > 0 needed, got "
                            f"{self.dilation_px}, {self.depth_step_m}")
+        if self.hole_bridge_px < 0 or self.silhouette_band_px < 0:
+            raise VedError(f"MaskConfig: hole_bridge_px and silhouette_band_px must be >= 0, got "
+                           f"{self.hole_bridge_px}, {self.silhouette_band_px}")
+
+    @property
+    def arm(self) -> ArmTraceConfig:
+        return ArmTraceConfig(radius_m=self.arm_radius_m, max_length_m=self.arm_max_length_m,
+                              max_turn_deg=self.arm_max_turn_deg, max_fill=self.arm_max_fill)
 
 
 @dataclass
@@ -103,6 +151,10 @@ class MaskInfo:
     """Pixels in the final (dilated) mask."""
     forearm_axis_cam: np.ndarray | None
     """``(3,)`` unit direction from the wrist along the forearm, or None."""
+    arm_px: int = 0
+    """Pixels of the traced arm (before dilation)."""
+    skin_samples: int = 0
+    """Pixels the frame's skin colour model was learned from (0: no colour model)."""
 
 
 def _check_inputs(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam: np.ndarray
@@ -119,17 +171,19 @@ def _check_inputs(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam: 
 
 
 def skeleton_segments(landmarks_cam: np.ndarray, finger_bound_m: float, palm_bound_m: float
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Bones of the 3D hand skeleton with their distance bounds.
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Bones of the 3D hand skeleton with their distance bounds and radii.
 
     A landmark whose parent is missing is joined to its nearest present ancestor; a present
     landmark with no present ancestor becomes a zero-length bone (a sphere).
 
     Returns:
-        starts ``(B, 3)``, ends ``(B, 3)`` and bounds ``(B,)`` (metres).
+        starts ``(B, 3)``, ends ``(B, 3)``, bounds ``(B,)`` (how far the hand may reach from each
+        bone) and radii ``(B,)`` (the bone's own skin radius, :data:`HAND_JOINT_RADIUS_M` of its
+        distal joint), all in metres, and ``(B,)`` bool: the bone is a finger's (not the palm's).
     """
     present = np.all(np.isfinite(landmarks_cam), axis=1)
-    starts, ends, bounds = [], [], []
+    starts, ends, bounds, radii, fingers = [], [], [], [], []
     for child in range(NUM_LANDMARKS):           # 21 fixed landmarks: a loop over the model, not data
         if not present[child]:
             continue
@@ -139,14 +193,17 @@ def skeleton_segments(landmarks_cam: np.ndarray, finger_bound_m: float, palm_bou
         starts.append(landmarks_cam[parent] if parent >= 0 else landmarks_cam[child])
         ends.append(landmarks_cam[child])
         bounds.append(palm_bound_m if child in PALM_CHILDREN or child == WRIST else finger_bound_m)
+        radii.append(HAND_JOINT_RADIUS_M[child])
+        fingers.append(child not in PALM_CHILDREN and child != WRIST)
     for a, b in PALM_CROSS_BONES:
         if present[a] and present[b]:
             starts.append(landmarks_cam[a])
             ends.append(landmarks_cam[b])
             bounds.append(palm_bound_m)
-    if not starts:
-        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
-    return np.asarray(starts), np.asarray(ends), np.asarray(bounds)
+            radii.append(HAND_JOINT_RADIUS_M[b])
+            fingers.append(False)
+    return (np.asarray(starts).reshape(-1, 3), np.asarray(ends).reshape(-1, 3), np.asarray(bounds, dtype=float),
+            np.asarray(radii, dtype=float), np.asarray(fingers, dtype=bool))
 
 
 def points_near_segments(points: np.ndarray, starts: np.ndarray, ends: np.ndarray,
@@ -182,41 +239,111 @@ def forearm_axis(landmarks_cam: np.ndarray) -> np.ndarray | None:
     return direction / norm if norm > 1e-6 else None
 
 
-def points_in_forearm_cone(points: np.ndarray, wrist: np.ndarray, axis: np.ndarray,
-                           config: MaskConfig) -> np.ndarray:
-    """``(N,)`` bool: inside the cone from ``wrist`` along ``axis`` (radius grows with ``forearm_flare``)."""
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise VedError(f"points must be (N, 3), got {points.shape}")
-    rel = points - wrist
-    along = rel @ axis
-    radial = np.linalg.norm(rel - along[:, None] * axis[None], axis=1)
-    inside = (along >= 0.0) & (radial <= config.forearm_radius_m + config.forearm_flare * along)
-    if config.forearm_length_m is not None:
-        inside &= along <= config.forearm_length_m
-    return inside
-
-
-def _allowed_pixels(depth: np.ndarray, valid: np.ndarray, landmarks_cam: np.ndarray, K: np.ndarray,
-                    config: MaskConfig) -> tuple[np.ndarray, np.ndarray | None]:
-    """``(H, W)`` bool map of pixels whose 3D point lies inside the hand/forearm bound."""
-    rows, cols = np.nonzero(valid)
-    z = depth[rows, cols].astype(np.float64)
+def _deproject(rows: np.ndarray, cols: np.ndarray, z: np.ndarray, K: np.ndarray) -> np.ndarray:
     fx, fy, cx, cy = K
-    points = np.stack([(cols - cx) / fx * z, (rows - cy) / fy * z, z], axis=1)
-    starts, ends, bounds = skeleton_segments(landmarks_cam, config.finger_bound_m, config.palm_bound_m)
-    allowed = np.zeros(points.shape[0], dtype=bool)
-    if starts.shape[0]:
-        reach = bounds.max()
-        low = np.minimum(starts, ends).min(axis=0) - reach
-        high = np.maximum(starts, ends).max(axis=0) + reach
-        in_box = np.all((points >= low) & (points <= high), axis=1)
-        allowed[in_box] = points_near_segments(points[in_box], starts, ends, bounds)
-    axis = forearm_axis(landmarks_cam)
-    if axis is not None:
-        allowed |= points_in_forearm_cone(points, landmarks_cam[WRIST], axis, config)
-    allowed_map = np.zeros(depth.shape, dtype=bool)
-    allowed_map[rows, cols] = allowed
-    return allowed_map, axis
+    return np.stack([(cols - cx) / fx * z, (rows - cy) / fy * z, z], axis=1)
+
+
+def _skeleton_distances(points: np.ndarray, starts: np.ndarray, ends: np.ndarray, reach: float
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Distances of the points near the hand to every bone, in one pass.
+
+    Returns ``(in_box, distances)``: ``(N,)`` bool for the points inside the skeleton's bounding
+    box grown by ``reach`` (most points are far from the hand) and ``(n, B)`` distances of those
+    points to each bone."""
+    in_box = np.zeros(points.shape[0], dtype=bool)
+    if starts.shape[0] == 0:
+        return in_box, np.zeros((0, 0))
+    low = np.minimum(starts, ends).min(axis=0) - reach
+    high = np.maximum(starts, ends).max(axis=0) + reach
+    in_box = np.all((points >= low) & (points <= high), axis=1)
+    p = points[in_box].astype(np.float32)
+    starts32 = starts.astype(np.float32)
+    axis = (ends - starts).astype(np.float32)
+    length_sq = np.maximum(np.sum(axis ** 2, axis=1), np.float32(1e-12))
+    rel = p[:, None, :] - starts32[None]                                  # (n, B, 3)
+    s = np.clip(np.einsum("nbk,bk->nb", rel, axis) / length_sq, 0.0, 1.0)
+    rel -= s[..., None] * axis[None]
+    return in_box, np.sqrt(np.einsum("nbk,nbk->nb", rel, rel))
+
+
+def _within(in_box: np.ndarray, distances: np.ndarray, bounds: np.ndarray, bones: np.ndarray | None = None
+            ) -> np.ndarray:
+    """``(N,)`` bool: within ``bounds[b]`` of some bone ``b`` (of ``bones`` only, if given)."""
+    out = np.zeros(in_box.shape[0], dtype=bool)
+    if distances.size:
+        close = distances <= bounds[None]
+        if bones is not None:
+            close &= bones[None]
+        out[in_box] = close.any(axis=1)
+    return out
+
+
+def skeleton_on_measured_surface(depth: np.ndarray, landmarks_px: np.ndarray, landmarks_cam: np.ndarray,
+                                 K: np.ndarray, config: MaskConfig) -> np.ndarray:
+    """``(21, 3)`` skeleton for the mask: each joint at its measured skin depth where that is plausible.
+
+    The lifted landmarks come from one similarity fit of MediaPipe's hand model; on real stereo
+    depth the fit was found to bend the hand, wrist and fingertips 5-7 cm behind the skin that
+    the depth shows at their own pixels, so bounds around those bones missed the back of the hand.
+    The mask needs where the hand *is*: a joint whose robust depth sample lies between
+    ``skeleton_front_m`` in front of and ``skeleton_back_m`` behind its lifted position is put on
+    its ray at that depth plus its joint radius; the others keep the lifted position."""
+    samples, _ = sample_landmark_depth(depth, landmarks_px)
+    joints = np.array(landmarks_cam, dtype=np.float64)
+    radius = np.asarray(HAND_JOINT_RADIUS_M)
+    z = samples + radius
+    usable = np.isfinite(z) & np.all(np.isfinite(joints), axis=1) & np.all(np.isfinite(landmarks_px), axis=1)
+    usable &= (z >= joints[:, 2] - config.skeleton_front_m) & (z <= joints[:, 2] + config.skeleton_back_m)
+    if usable.any():
+        rows = np.asarray(landmarks_px)[usable, 1]
+        cols = np.asarray(landmarks_px)[usable, 0]
+        joints[usable] = _deproject(rows, cols, z[usable], K)
+    return joints
+
+
+def _wrist_surface_point(depth: np.ndarray, reachable: np.ndarray, landmarks_px: np.ndarray,
+                         landmarks_cam: np.ndarray, K: np.ndarray, config: MaskConfig) -> np.ndarray:
+    """Where the arm starts: the measured surface at the wrist's pixel.
+
+    The lifted wrist is a joint centre placed by the hand fit, and on real stereo depth it was
+    found up to 7 cm off along the ray; the trace needs a point on the connected surface. Falls
+    back to the lifted wrist when the pixel's window has no connected depth."""
+    x, y = landmarks_px[WRIST]
+    if not (np.isfinite(x) and np.isfinite(y)):
+        return landmarks_cam[WRIST]
+    r = WRIST_WINDOW_PX
+    col, row = int(round(x)), int(round(y))
+    y0, y1 = max(0, row - r), min(depth.shape[0], row + r + 1)
+    x0, x1 = max(0, col - r), min(depth.shape[1], col + r + 1)
+    window = depth[y0:y1, x0:x1][reachable[y0:y1, x0:x1]]
+    if window.size == 0:
+        return landmarks_cam[WRIST]
+    z = float(np.median(window))
+    return _deproject(np.array([y], dtype=float), np.array([x], dtype=float), np.array([z]), K)[0]
+
+
+def grasp_point(landmarks_cam: np.ndarray) -> np.ndarray | None:
+    """``(3,)`` midpoint of the thumb and index tips (where a held object is), or None."""
+    tips = landmarks_cam[[THUMB_TIP, INDEX_TIP]]
+    return tips.mean(axis=0) if np.all(np.isfinite(tips)) else None
+
+
+def _in_grasp_zone(points: np.ndarray, landmarks_cam: np.ndarray, radius_m: float) -> np.ndarray:
+    centre = grasp_point(landmarks_cam)
+    if centre is None:
+        return np.zeros(points.shape[0], dtype=bool)
+    return np.sum((points - centre) ** 2, axis=1) <= radius_m ** 2
+
+
+def _mixed_depth_pixels(depth: np.ndarray, step_m: float, size: int = 5) -> np.ndarray:
+    """``(H, W)`` bool: "flying" pixels, whose depth lies strictly between the near and the far
+    surface of their ``size`` window (a depth camera's mixed returns on a silhouette). The far
+    surface's own pixels next to an edge are not mixed."""
+    kernel = np.ones((size, size), dtype=np.uint8)
+    high = cv2.dilate(depth, kernel)
+    low = cv2.erode(np.where(depth > 0, depth, np.float32(np.inf)).astype(np.float32), kernel)
+    return (depth > 0) & (depth > low + step_m) & (depth < high - step_m)
 
 
 def _seed_pixels(depth: np.ndarray, allowed: np.ndarray, landmarks_px: np.ndarray,
@@ -254,6 +381,19 @@ def _flood(depth: np.ndarray, passable: np.ndarray, seeds: np.ndarray, step_m: f
     return fill_mask[1:-1, 1:-1] == 255
 
 
+def _fill_holes(mask: np.ndarray) -> np.ndarray:
+    """``mask`` with every background region not connected to the image border filled."""
+    outside = np.zeros((mask.shape[0] + 2, mask.shape[1] + 2), dtype=np.uint8)
+    outside[1:-1, 1:-1] = mask.astype(np.uint8)
+    cv2.floodFill(outside, None, (0, 0), 2)
+    return outside[1:-1, 1:-1] != 2
+
+
+def _close(mask: np.ndarray, size: int) -> np.ndarray:
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+    return cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, kernel).astype(bool)
+
+
 def _dilate(mask: np.ndarray, size: int) -> np.ndarray:
     if size <= 1:
         return mask
@@ -275,7 +415,11 @@ def _landmark_hull_mask(shape: tuple[int, int], landmarks_px: np.ndarray, config
 def embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam: np.ndarray,
                     K: Iterable[float], config: MaskConfig | None = None,
                     color: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
-    """Mask of the hand and forearm in one frame.
+    """Mask of the hand and arm in one frame (the steps are in the module docstring).
+
+    Frames wider than ``config.work_width_px`` are masked at that width (depth resampled by
+    nearest neighbour, so no depths are mixed; the dilation kernel scaled alike) and the mask is
+    scaled back by nearest neighbour.
 
     Args:
         depth_m: ``(H, W)`` float depth in metres (0 = hole), registered to the landmarks' image.
@@ -283,12 +427,37 @@ def embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam
         landmarks_cam: ``(21, 3)`` camera-frame 3D landmarks (e.g. ``LiftResult.landmarks_cam``).
         K: intrinsics ``(fx, fy, cx, cy)``.
         config: bounds, continuity and dilation settings.
-        color: ``(H, W, 3)`` RGB, accepted for colour-aware backends; the depth method ignores it.
+        color: ``(H, W, 3)`` uint8 RGB of the same frame; without it the mask is geometric only.
 
     Returns:
-        ``(H, W)`` bool mask and a :class:`MaskInfo`.
+        ``(H, W)`` bool mask and a :class:`MaskInfo` (pixel counts at the working resolution).
     """
     config = config or MaskConfig()
+    depth = np.asarray(depth_m)
+    height, width = depth.shape[:2]
+    if not config.work_width_px or width <= config.work_width_px:
+        return _embodiment_mask(depth_m, landmarks_px, landmarks_cam, K, config, color)
+    scale = config.work_width_px / width
+    size = (config.work_width_px, max(1, int(round(height * scale))))
+    sx, sy = size[0] / width, size[1] / height
+    fx, fy, cx, cy = check_intrinsics(K)
+    small_K = (fx * sx, fy * sy, (cx + 0.5) * sx - 0.5, (cy + 0.5) * sy - 0.5)
+    small_px = (np.asarray(landmarks_px, dtype=np.float64) + 0.5) * [sx, sy] - 0.5
+    small_depth = cv2.resize(np.asarray(depth, dtype=np.float32), size, interpolation=cv2.INTER_NEAREST)
+    small_color = cv2.resize(np.asarray(color), size, interpolation=cv2.INTER_AREA) if color is not None else None
+    small_config = replace(config, work_width_px=0,
+                           dilation_px=int(round(config.dilation_px * scale)),
+                           hole_bridge_px=int(round(config.hole_bridge_px * scale)),
+                           silhouette_band_px=int(round(config.silhouette_band_px * scale)))
+    small_mask, info = _embodiment_mask(small_depth, small_px, landmarks_cam, small_K, small_config, small_color)
+    mask = cv2.resize(small_mask.astype(np.uint8), (width, height), interpolation=cv2.INTER_NEAREST).astype(bool)
+    return mask, info
+
+
+def _embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam: np.ndarray,
+                     K: Iterable[float], config: MaskConfig,
+                     color: np.ndarray | None = None) -> tuple[np.ndarray, MaskInfo]:
+    """:func:`embodiment_mask` at the frame's own resolution (same arguments)."""
     depth, landmarks_px, landmarks_cam = _check_inputs(depth_m, landmarks_px, landmarks_cam)
     k = check_intrinsics(K)
     if color is not None and np.asarray(color).shape[:2] != depth.shape:
@@ -300,52 +469,116 @@ def embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_cam
             return mask, MaskInfo("landmark_hull", 0, 0, int(mask.sum()), None)
         return np.zeros(depth.shape, dtype=bool), MaskInfo("empty", 0, 0, 0, None)
 
-    valid = (depth > config.min_depth_m) & (depth < config.max_depth_m)
-    # Pass 1, unbounded: which pixels are depth-connected to any seed at all. Only those can be
-    # reached, so the (costlier) 3D bound is evaluated on them alone.
-    coarse_seeds = _seed_pixels(depth, valid, landmarks_px, landmarks_cam, config)
-    if coarse_seeds.shape[0] == 0:
-        mask = _landmark_hull_mask(depth.shape, landmarks_px, config)
-        logger.debug("mask: no landmark pixel had consistent depth; falling back to the landmark hull")
-        return mask, MaskInfo("landmark_hull", 0, 0, int(mask.sum()), forearm_axis(landmarks_cam))
-    reachable = _flood(depth, valid, coarse_seeds, config.depth_step_m)
-    # Pass 2, bounded: the same fill, barred from pixels outside the hand/forearm bound.
-    allowed, axis = _allowed_pixels(depth, reachable, landmarks_cam, k, config)
-    seeds = _seed_pixels(depth, allowed, landmarks_px, landmarks_cam, config)
+    raw_valid = (depth > config.min_depth_m) & (depth < config.max_depth_m)
+    landmarks_cam = skeleton_on_measured_surface(np.where(raw_valid, depth, 0.0), landmarks_px, landmarks_cam, k, config)
+    filled, _ = bridge_depth_holes(np.where(raw_valid, depth, 0.0), config.hole_bridge_px, config.min_depth_m)
+    valid = filled > config.min_depth_m
+    seeds = _seed_pixels(filled, valid, landmarks_px, landmarks_cam, config)
+    axis = forearm_axis(landmarks_cam)
     if seeds.shape[0] == 0:
         mask = _landmark_hull_mask(depth.shape, landmarks_px, config)
+        logger.debug("mask: no landmark pixel had consistent depth; falling back to the landmark hull")
         return mask, MaskInfo("landmark_hull", 0, 0, int(mask.sum()), axis)
-    region = _flood(depth, allowed, seeds, config.depth_step_m)
+
+    # Everything depth-connected to the hand; only those pixels can be hand or arm.
+    reachable = _flood(filled, valid, seeds, config.depth_step_m)
+    rows, cols = np.nonzero(reachable)
+    points = _deproject(rows, cols, filled[rows, cols].astype(np.float64), k)
+    starts, ends, bounds, radii, finger_bones = skeleton_segments(landmarks_cam, config.finger_bound_m,
+                                                                  config.palm_bound_m)
+    in_box, distances = _skeleton_distances(points, starts, ends, float(bounds.max()) if bounds.size else 0.0)
+    near_hand = _within(in_box, distances, bounds)
+    near_fingers = _within(in_box, distances, bounds, finger_bones)
+    inside_finger = _within(in_box, distances, radii + config.surface_margin_m)
+    grasp_zone = _in_grasp_zone(points, landmarks_cam, config.grasp_zone_m)
+
+    ycrcb = to_ycrcb(np.asarray(color)) if color is not None else None
+    skin_model = None
+    if ycrcb is not None:
+        skin_model = fit_skin_model(ycrcb[rows[inside_finger & ~grasp_zone], cols[inside_finger & ~grasp_zone]])
+    if skin_model is not None:
+        hand = np.zeros_like(near_hand)
+        colour = ycrcb[rows[near_hand], cols[near_hand]]
+        skin = skin_compatible(colour, skin_model, config.skin_max_distance)
+        # Inside a finger's own radius the colour test is looser (shading, nails), not absent:
+        # MediaPipe's bones run over the object where the fingers are hidden behind it.
+        loose = skin_compatible(colour, skin_model, config.finger_skin_max_distance)
+        hand[near_hand] = skin | (inside_finger[near_hand] & loose)
+    else:
+        hand = near_hand           # depth-only input: nothing tells a fingertip from what it touches
+
+    arm = np.zeros_like(hand)
+    if config.trace_arm and axis is not None:
+        # Near the fingers only the hand rule decides (an object there is not arm); a sleeve at the
+        # wrist is arm even though it is not skin.
+        wrist = _wrist_surface_point(filled, reachable, landmarks_px, landmarks_cam, k, config)
+        traced, core = trace_arm(points, wrist, axis, config.arm)
+        arm = traced & ~grasp_zone & ~near_fingers
+        if ycrcb is not None:
+            # The arm may wear a sleeve: its colour is sampled on the tube's core, and a tube pixel
+            # must fit the skin or that sample (the table beside a resting arm fits neither).
+            arm_model = fit_skin_model(ycrcb[rows[core & arm], cols[core & arm]])
+            candidates = np.flatnonzero(arm)
+            arm_colour = ycrcb[rows[candidates], cols[candidates]]
+            fits = np.zeros(candidates.size, dtype=bool) if skin_model or arm_model else np.ones(candidates.size, dtype=bool)
+            for model in (skin_model, arm_model):
+                if model is not None:
+                    fits |= skin_compatible(arm_colour, model, config.skin_max_distance)
+            arm[candidates[~fits]] = False
+    hand_allowed = np.zeros(depth.shape, dtype=bool)
+    hand_allowed[rows[hand], cols[hand]] = True
+    region_seeds = _seed_pixels(filled, hand_allowed, landmarks_px, landmarks_cam, config)
+    if region_seeds.shape[0] == 0:
+        mask = _landmark_hull_mask(depth.shape, landmarks_px, config)
+        return mask, MaskInfo("landmark_hull", 0, 0, int(mask.sum()), axis)
+    region = _flood(filled, hand_allowed, region_seeds, config.depth_step_m)
+    # The arm is connected by construction (traced through the connected region from the wrist);
+    # it need not connect through pixels the hand's colour test kept (a dark forearm, a light palm).
+    arm_map = np.zeros(depth.shape, dtype=bool)
+    arm_map[rows[arm], cols[arm]] = True
+    if arm_map.any():
+        # Shadowed or specular patches inside the arm fail the colour test; close them within the tube.
+        tube = np.zeros(depth.shape, dtype=bool)
+        tube[rows[traced & ~grasp_zone & ~near_fingers], cols[traced & ~grasp_zone & ~near_fingers]] = True
+        arm_map |= _close(arm_map, ARM_CLOSING_PX) & tube
+    region |= arm_map
+    if config.silhouette_band_px > 0:
+        unreliable = ~raw_valid | _mixed_depth_pixels(np.where(raw_valid, depth, 0.0).astype(np.float32),
+                                                      config.depth_step_m)
+        band_kernel = 2 * config.silhouette_band_px + 1
+        if arm_map.any():
+            region |= _dilate(arm_map, band_kernel) & ~region & unreliable
+        # Unmeasured pixels inside or beside the hand (a stereo camera loses smooth skin) belong to
+        # it when they look like it; an unmeasured patch of the held object does not.
+        near = (_fill_holes(region) | _dilate(region, band_kernel)) & ~region & unreliable
+        if skin_model is not None and near.any():
+            near_rows, near_cols = np.nonzero(near)
+            skin_like = skin_compatible(ycrcb[near_rows, near_cols], skin_model, config.skin_max_distance)
+            near[near_rows[~skin_like], near_cols[~skin_like]] = False
+        elif skin_model is None:
+            near &= _fill_holes(region)
+        region |= near
     mask = _dilate(region, config.dilation_px)
-    info = MaskInfo("depth_region", int(seeds.shape[0]), int(region.sum()), int(mask.sum()), axis)
+    if skin_model is not None:
+        mask &= ~_object_pixels_in_margin(mask & ~region, filled, ycrcb, skin_model, landmarks_cam, k, config)
+    info = MaskInfo("depth_region", int(region_seeds.shape[0]), int(region.sum()), int(mask.sum()), axis,
+                    arm_px=int(arm_map.sum()), skin_samples=skin_model.num_samples if skin_model else 0)
     return mask, info
 
 
-# --------------------------------------------------------------------------- storage
+def _object_pixels_in_margin(margin: np.ndarray, depth: np.ndarray, ycrcb: np.ndarray, skin_model,
+                             landmarks_cam: np.ndarray, K: np.ndarray, config: MaskConfig) -> np.ndarray:
+    """``(H, W)`` bool: dilation-margin pixels in the grasp zone that are not skin (the held object).
 
-
-def encode_masks(masks: np.ndarray) -> bytes:
-    """``(T, H, W)`` bool masks -> bytes (header + zlib of ``np.packbits``; see module docstring)."""
-    masks = np.asarray(masks)
-    if masks.ndim != 3 or masks.dtype != np.bool_:
-        raise VedError(f"encode_masks: expected a (T, H, W) bool array, got {masks.dtype} {masks.shape}")
-    t, h, w = masks.shape
-    header = _HEADER.pack(_ENCODING_MAGIC, _ENCODING_VERSION, t, h, w)
-    return header + zlib.compress(np.packbits(masks, axis=None).tobytes(), 6)
-
-
-def decode_masks(data: bytes) -> np.ndarray:
-    """Inverse of :func:`encode_masks`: bytes -> ``(T, H, W)`` bool."""
-    if len(data) < _HEADER.size:
-        raise VedError(f"decode_masks: {len(data)} bytes is shorter than the {_HEADER.size}-byte header")
-    magic, version, t, h, w = _HEADER.unpack_from(data)
-    if magic != _ENCODING_MAGIC or version != _ENCODING_VERSION:
-        raise VedError(f"decode_masks: not a ved-data mask stream (magic {magic!r}, version {version})")
-    try:
-        packed = np.frombuffer(zlib.decompress(data[_HEADER.size:]), dtype=np.uint8)
-    except zlib.error as exc:
-        raise VedError(f"decode_masks: corrupt mask stream ({exc})") from exc
-    count = t * h * w
-    if packed.size != (count + 7) // 8:
-        raise VedError(f"decode_masks: {packed.size} packed bytes, expected {(count + 7) // 8} for {t}x{h}x{w}")
-    return np.unpackbits(packed, count=count).astype(bool).reshape(t, h, w)
+    Elsewhere the margin stays whatever its colour: it covers the hand's fringe (flying pixels,
+    a colour-depth offset), and on the labelled real frames dropping non-skin margin pixels that
+    continue at the hand's depth cost more arm than it saved object."""
+    rows, cols = np.nonzero(margin)
+    out = np.zeros(margin.shape, dtype=bool)
+    if rows.size == 0:
+        return out
+    z = depth[rows, cols].astype(np.float64)
+    zone = (z > config.min_depth_m) & _in_grasp_zone(_deproject(rows, cols, z, K), landmarks_cam, config.grasp_zone_m)
+    zone &= ~skin_compatible(ycrcb[rows, cols], skin_model, config.skin_max_distance)
+    out[rows[zone], cols[zone]] = True
+    return out
