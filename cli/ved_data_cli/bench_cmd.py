@@ -1,4 +1,4 @@
-"""`ved-data bench hands|retarget|real|canonical|loader|augment`: print benchmark figures (and JSON with --json)."""
+"""`ved-data bench hands|retarget|real|canonical|loader|pipeline|jobs|augment`: print benchmark figures (and JSON with --json)."""
 
 from __future__ import annotations
 
@@ -37,12 +37,14 @@ def hands(
     seed: int = typer.Option(0),
     fps: float = FpsOpt,
     with_example: bool = typer.Option(True, "--with-example/--no-example", help="Also score examples/raw."),
+    conditions: int = typer.Option(1, help="Episodes per hard real-capture condition group (6 groups; 0 = none)."),
     as_json: bool = JsonOpt,
 ) -> None:
-    """Detection rate, 2-D/3-D landmark error, grasp-point error, mask IoU, per-frame stage time."""
+    """Detection rate, landmark/grasp-point error, mask IoU, arm coverage, held-object loss (overall and per condition)."""
     from ved_data.bench.hands import bench_hands
 
-    figures = bench_hands(episodes, frames, noise, seed, fps, EXAMPLE_RAW if with_example else None)
+    figures = bench_hands(episodes, frames, noise, seed, fps, EXAMPLE_RAW if with_example else None,
+                          condition_episodes=conditions)
     _show("bench hands", figures, as_json)
 
 
@@ -82,6 +84,24 @@ def canonical(
     from ved_data.bench.canonical import bench_canonical
 
     _show("bench canonical", bench_canonical(raw, frames), as_json)
+
+
+@bench_app.command("pipeline")
+def pipeline(
+    seconds: float = typer.Option(10.0, help="Length of each generated episode (the issue's figure: 10 s)."),
+    fps: float = typer.Option(30.0, help="Frame rate of the generated episodes."),
+    resolution: list[str] = typer.Option(["640x480", "1280x720"], "--resolution", help="WxH to run (repeatable)."),
+    cache: Optional[Path] = typer.Option(None, help="Folder caching the rendered episodes (default ~/.cache/ved-data/bench-episodes)."),
+    memory_repeats: list[int] = typer.Option([], "--memory-repeats", help="Also measure peak RSS on each episode played N times over (repeatable)."),
+    raw: Optional[Path] = typer.Option(None, help="A raw root with one episode folder synth_000 to use instead of generated episodes."),
+    as_json: bool = JsonOpt,
+) -> None:
+    """ingest + canonicalize end to end per resolution: per-stage ms/frame, frames/s, fixed cost, peak RSS, floor."""
+    from ved_data.bench.pipeline import DEFAULT_CACHE, bench_pipeline
+
+    sizes = [tuple(int(v) for v in r.lower().split("x")) for r in resolution]
+    figures = bench_pipeline(seconds, fps, sizes, cache or DEFAULT_CACHE, memory_repeats=tuple(memory_repeats), raw=raw)
+    _show("bench pipeline", figures, as_json)
 
 
 @bench_app.command("loader")
