@@ -197,6 +197,9 @@ class EpisodeLift:
     flag: np.ndarray
     valid: np.ndarray
     scale: np.ndarray
+    tip_measured: np.ndarray = field(default_factory=lambda: np.zeros((0, NUM_LANDMARKS), dtype=bool))
+    """``(T, 21)`` bool, True at fingertips whose output is their own depth sample (seen by the
+    camera); False where the tip was placed on its 2-D ray behind an occluder or at the model."""
 
     @property
     def num_frames(self) -> int:
@@ -694,6 +697,7 @@ def lift_episode(episode: EpisodeLandmarks, depth_frames: Iterable[np.ndarray], 
         flag=flag,
         valid=np.asarray(is_valid_flag(flag), dtype=bool),
         scale=np.array([r.scale for r in results], dtype=np.float64),
+        tip_measured=np.stack([r.tip_measured for r in results]) if results else np.zeros((0, NUM_LANDMARKS), dtype=bool),
     )
     logger.info("lifting: %d frames, %d valid, %d depth_missing, %d fit_residual_high, %d hidden tips self-calibrated",
                 lifted.num_frames, int(lifted.valid.sum()),

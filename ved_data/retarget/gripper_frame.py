@@ -14,6 +14,10 @@ Construction (camera frame, metres):
 - origin = o + R @ offset_gripper                          (optional offset, gripper frame)
 - raw width = ‖index_tip - thumb_tip‖
 
+Hidden fingertips: `episode_gripper_frames` first refines the thumb and index tips of a whole
+episode with `opening_axis.refine_tips` (a per-episode palm-frame model of the opening axis,
+fused with the lifted tips by how well each tip was seen), then applies this construction.
+
 Invalid frames: their pose is all-NaN (so that any accidental use shows up as NaN rather than
 as a plausible identity pose) and `valid` is False; `flag` tells why (`FrameFlag`). Valid
 frames never contain NaN. `raw_width` is measured whenever both tips are finite, even on a
@@ -30,6 +34,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from ved_data.geometry.rotations import make_pose
+from ved_data.retarget.opening_axis import PALM_SAMPLE_LANDMARKS, OpeningAxisConfig, refine_tips
 
 logger = logging.getLogger(__name__)
 
@@ -71,6 +76,8 @@ class GripperFrameConfig(BaseModel):
     """Minimum sine of the angle between (grasp point - palm centre) and the opening axis."""
     min_approach_norm: float = Field(default=DEFAULT_MIN_APPROACH_NORM_M, ge=0)
     """Minimum length (m) of the approach component orthogonal to the opening axis."""
+    opening_axis: OpeningAxisConfig = OpeningAxisConfig()
+    """How the opening axis survives a hidden fingertip (`[frames.opening_axis]`, see `opening_axis`)."""
 
 
 @dataclass(frozen=True)
@@ -87,6 +94,8 @@ class GripperFrames:
     raw_width: np.ndarray
     valid: np.ndarray
     flag: np.ndarray
+    axis_change_deg: np.ndarray | None = None
+    """(T,) angle (deg) the hidden-tip refinement turned the opening axis by (`episode_gripper_frames`); None otherwise."""
 
     def flag_counts(self) -> dict[str, int]:
         """Number of frames per flag name, e.g. {"ok": 118, "nan_input": 2, ...} for stage counters."""
@@ -149,3 +158,33 @@ def gripper_frame_from_landmarks(
         counts = {f.name: int(np.count_nonzero(flag == f)) for f in FrameFlag if f != FrameFlag.OK}
         logger.debug("gripper frames: %d of %d invalid (%s)", n - int(valid.sum()), n, counts)
     return GripperFrames(T_cam_gripper=T, raw_width=raw_width, valid=valid, flag=flag)
+
+
+def episode_gripper_frames(
+    landmarks_cam: np.ndarray,
+    measured_cam: np.ndarray,
+    tip_measured: np.ndarray,
+    config: GripperFrameConfig | None = None,
+) -> GripperFrames:
+    """Gripper frames of one episode whose fingertips may be hidden.
+
+    landmarks_cam: (T, 21, 3) lifted landmarks (NaN on frames without a hand); measured_cam:
+    (T, 21, 3) lifting's depth samples at the landmarks (NaN = none); tip_measured: (T, 21) bool,
+    lifting kept the tip's own depth sample (it was seen). The thumb and index tips are refined
+    by `opening_axis.refine_tips` (palm samples 0, 5, 9, 13, 17), then framed per frame.
+    """
+    config = config or GripperFrameConfig()
+    landmarks = np.array(landmarks_cam, dtype=np.float64)
+    measured = np.asarray(measured_cam, dtype=np.float64)
+    seen = np.asarray(tip_measured, dtype=bool)
+    if measured.shape != landmarks.shape or seen.shape != landmarks.shape[:2]:
+        raise ValueError(f"episode_gripper_frames: landmarks {landmarks.shape}, samples {measured.shape} and "
+                         f"tip flags {seen.shape} must be (T, 21, 3), (T, 21, 3), (T, 21)")
+    palm = np.where(np.all(np.isfinite(landmarks), axis=(1, 2))[:, None, None],
+                    measured[:, list(PALM_SAMPLE_LANDMARKS)], np.nan)
+    refined = refine_tips(landmarks[:, THUMB_TIP], landmarks[:, INDEX_TIP], seen[:, THUMB_TIP], seen[:, INDEX_TIP],
+                          palm, config.opening_axis)
+    landmarks[:, THUMB_TIP], landmarks[:, INDEX_TIP] = refined.thumb, refined.index
+    frames = gripper_frame_from_landmarks(landmarks, config)
+    return GripperFrames(T_cam_gripper=frames.T_cam_gripper, raw_width=frames.raw_width, valid=frames.valid,
+                         flag=frames.flag, axis_change_deg=refined.axis_change_deg)

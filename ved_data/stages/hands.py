@@ -58,7 +58,7 @@ def _jsonable(config: Any) -> dict[str, Any]:
 
 class HandsStage(Stage):
     name = "hands"
-    version = 2  # 2: a seen fingertip beats a model tip far behind it (lifting._fingertip_points)
+    version = 3  # 2: a seen fingertip beats a model tip far behind it (lifting._fingertip_points); 3: + measured_cam, tip_measured
     depends_on = ("ingest",)
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
@@ -94,6 +94,8 @@ class HandsStage(Stage):
                 "landmarks_px": landmarks.landmarks_px.astype(np.float32),
                 "world_landmarks": landmarks.world_landmarks.astype(np.float32),
                 "landmarks_cam": lifted.landmarks_cam.astype(np.float32),
+                "measured_cam": lifted.measured_cam.astype(np.float32),
+                "tip_measured": lifted.tip_measured,
                 "fit_residual": lifted.residual_m.astype(np.float32),
                 "fit_inliers": lifted.num_inliers.astype(np.int16),
             },
