@@ -14,7 +14,10 @@ no motion: its reduction is what the filter does to noise alone.
 
 Rotation errors are also split by what the camera sees (`rotation_deg_median_tips_seen`: both tip
 surface points visible; `..._tip_hidden`: one hidden, mostly the thumb behind the grasped
-object), because the two have different causes and remedies (see docs/conventions.md).
+object), because the two have different causes and remedies (see docs/retarget-accuracy.md).
+`tip_hidden_fraction` is the truth's share of hidden-tip frames; `tip_unmeasured_fraction` is
+the share where lifting itself judged a tip not seen (its `tip_measured` flags, the signal the
+frames stage fuses the opening axis by), and `tip_visibility_agreement` how often the two agree.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import numpy as np
 from ved_data import artifacts
 from ved_data.bench.synthetic import load_ground_truth, percentile_figures, run_benchmark
 from ved_data.geometry.rotations import geodesic_angle, matrix_to_axis_angle
+from ved_data.retarget.gripper_frame import INDEX_TIP, THUMB_TIP
 
 MAX_LAG_FRAMES = 5
 
@@ -68,7 +72,7 @@ def rotation_error_path(rotations: np.ndarray, truth: np.ndarray) -> np.ndarray:
 
 
 def evaluate_retarget(folders: list[Path], report) -> dict[str, Any]:
-    t_err, r_err, w_err, tips_seen = [], [], [], []
+    t_err, r_err, w_err, tips_seen, tips_measured = [], [], [], [], []
     jitter_raw_p, jitter_f_p, jitter_raw_r, jitter_f_r, lags = [], [], [], [], []
     jitter_true_p, jitter_true_r = [], []
     error_jitter = {"raw_p": [], "f_p": [], "raw_r": [], "f_r": []}
@@ -83,6 +87,8 @@ def evaluate_retarget(folders: list[Path], report) -> dict[str, Any]:
         t_err.append(1e3 * np.linalg.norm(pose[:, :3, 3] - true_pose[:, :3, 3], axis=1))
         r_err.append(np.degrees(geodesic_angle(pose[:, :3, :3], true_pose[:, :3, :3])))
         tips_seen.append(truth.tip_surface_visible[kept].all(axis=1))
+        hands = artifacts.load_table(episode.artifact("hands")[0] / artifacts.LANDMARKS_TABLE)
+        tips_measured.append(hands["tip_measured"].astype(bool)[kept][:, [THUMB_TIP, INDEX_TIP]].all(axis=1))
         w_err.append(1e3 * np.abs(actions["width"][kept] - truth.gripper_width[kept]))
         raw_pose = np.where(raw["valid"].astype(bool)[:, None, None], raw["T_cam_gripper"], np.nan)[kept]
         jitter_raw_p.append(position_jitter(raw_pose[:, :3, 3]))
@@ -100,9 +106,13 @@ def evaluate_retarget(folders: list[Path], report) -> dict[str, Any]:
     figures.update(percentile_figures("translation_mm", np.concatenate(t_err)))
     figures.update(percentile_figures("rotation_deg", np.concatenate(r_err)))
     seen, rotation = np.concatenate(tips_seen), np.concatenate(r_err)
-    figures["rotation_deg_median_tips_seen"] = percentile_figures("r", rotation[seen])["r_median"]
-    figures["rotation_deg_median_tip_hidden"] = percentile_figures("r", rotation[~seen])["r_median"]
+    for name, part in (("tips_seen", seen), ("tip_hidden", ~seen)):
+        split = percentile_figures("r", rotation[part])
+        figures[f"rotation_deg_median_{name}"], figures[f"rotation_deg_p90_{name}"] = split["r_median"], split["r_p90"]
+    measured = np.concatenate(tips_measured)
     figures["tip_hidden_fraction"] = float(np.mean(~seen)) if seen.size else float("nan")
+    figures["tip_unmeasured_fraction"] = float(np.mean(~measured)) if measured.size else float("nan")
+    figures["tip_visibility_agreement"] = float(np.mean(measured == seen)) if seen.size else float("nan")
     figures.update(percentile_figures("width_mm", np.concatenate(w_err)))
     raw_p, filt_p = float(np.nanmean(jitter_raw_p)), float(np.nanmean(jitter_f_p))
     raw_r, filt_r = float(np.nanmean(jitter_raw_r)), float(np.nanmean(jitter_f_r))

@@ -2,7 +2,9 @@
 
 The chain, one module per step (each a pure function with a typed config a recipe fills):
 
+    refine_tips                    hidden fingertips: opening axis fused with a per-episode palm-frame model
     gripper_frame_from_landmarks   landmarks (T, 21, 3) -> T_cam_gripper, raw width, valid, flags
+    episode_gripper_frames         both of the above over one episode (what the frames stage runs)
     map_width                      raw thumb-index distance -> gripper width
     filter_trajectory              flips, outliers, gaps, spans, SE(3) smoothing
     segment_phases                 width + speed -> phase codes (0 approach ... 4 retreat)
@@ -13,7 +15,14 @@ The chain, one module per step (each a pure function with a typed config a recip
 
 from ved_data.retarget.actions import build_actions, trim_to_tracked
 from ved_data.retarget.filtering import FilterConfig, FilteredTrajectory, filter_trajectory
-from ved_data.retarget.gripper_frame import FrameFlag, GripperFrameConfig, GripperFrames, gripper_frame_from_landmarks
+from ved_data.retarget.gripper_frame import (
+    FrameFlag,
+    GripperFrameConfig,
+    GripperFrames,
+    episode_gripper_frames,
+    gripper_frame_from_landmarks,
+)
+from ved_data.retarget.opening_axis import OpeningAxisConfig, refine_tips
 from ved_data.retarget.phases import (
     PHASE_OVERRIDE_FILENAME,
     Phase,
@@ -33,18 +42,21 @@ __all__ = [
     "FrameFlag",
     "GripperFrameConfig",
     "GripperFrames",
+    "OpeningAxisConfig",
     "Phase",
     "PhaseConfig",
     "PhaseOverride",
     "WidthMapConfig",
     "apply_phase_override",
     "build_actions",
+    "episode_gripper_frames",
     "filter_trajectory",
     "gripper_frame_from_landmarks",
     "is_closed",
     "load_phase_override",
     "map_width",
     "recovery_eligible",
+    "refine_tips",
     "segment_phases",
     "trim_to_tracked",
 ]
