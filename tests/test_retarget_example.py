@@ -52,3 +52,16 @@ def test_retargeted_poses_follow_the_true_gripper(example_build: dict) -> None:
         assert np.median(translation_mm) < 15, (name, np.median(translation_mm))
         assert np.median(rotation_deg) < 10, (name, np.median(rotation_deg))
         assert np.median(width_mm) < 10, (name, np.median(width_mm))
+
+
+def test_a_hidden_thumb_tip_does_not_turn_the_gripper(example_build: dict) -> None:
+    """Where the cup hides the thumb tip (the truth's visibility, never seen by the pipeline) the
+    opening axis follows the palm-frame model: the tips as lifted gave 15-18 degrees here."""
+    hidden_errors = []
+    for name, actions, truth in _episodes(example_build):
+        kept = actions["kept"].astype(bool)
+        hidden = kept & ~truth.tip_surface_visible.all(axis=1)
+        hidden_errors.append(np.degrees(geodesic_angle(actions["pose"][hidden, :3, :3], truth.T_cam_gripper[hidden, :3, :3])))
+    errors = np.concatenate(hidden_errors)
+    assert errors.size >= 20  # the example does hide the thumb
+    assert np.median(errors) < 8, np.median(errors)
