@@ -58,7 +58,7 @@ def _jsonable(config: Any) -> dict[str, Any]:
 
 class HandsStage(Stage):
     name = "hands"
-    version = 3  # 2: a seen fingertip beats a model tip far behind it (lifting._fingertip_points); 3: + measured_cam, tip_measured
+    version = 4  # 2: a seen fingertip beats a model tip far behind it (lifting._fingertip_points); 3: tracker warm-up, repeated frames, episode residual threshold; 4: + measured_cam, tip_measured columns
     depends_on = ("ingest",)
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
