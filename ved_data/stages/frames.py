@@ -22,7 +22,7 @@ from ved_data.stages.base import RunOptions, Stage, StageContext
 
 class FramesStage(Stage):
     name = "frames"
-    version = 2  # 2: hidden-tip-robust opening axis (opening_axis.refine_tips); needs hands v3 columns
+    version = 2  # 2: hidden-tip-robust opening axis (opening_axis.refine_tips); needs hands v4 columns (measured_cam, tip_measured)
     depends_on = ("hands",)
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
