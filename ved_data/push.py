@@ -131,6 +131,11 @@ ds = LeRobotDataset("{repo_id}", delta_timestamps={{"action": [i / {counts.get('
 cloud = ds[0]["point_cloud"].reshape(-1, 6)
 ```
 
+With ved-data installed, `from ved_data.export.lerobot_reading import install; install()` before
+building the dataset makes 20-step action chunks read ~40x faster on lerobot 0.6 (a backport of
+lerobot PR #4314 plus zero-copy numeric rows); `lerobot-train` takes
+`--dataset.discover_packages_path=ved_data.export.lerobot_plugin` for the same.
+
 <details><summary>Full recipe</summary>
 
 ```json

@@ -39,6 +39,10 @@ def bench_augment(
     """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
+    from ved_data.export.lerobot_reading import install
+
+    install()  # the same reading path as training (20-step chunks without converting 20 clouds)
+
     root = Path(dataset_root)
     config = (config or AugmentConfig()).model_copy(update={"p": 1.0})
     fps = LeRobotDatasetMetadata(repo_id, root=root).fps

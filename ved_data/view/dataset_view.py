@@ -77,6 +77,10 @@ def log_dataset_episode(rec: rr.RecordingStream, dataset: Path, episode_index: i
     """Log every frame of one episode of a ved-data LeRobot dataset to `rec`."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    from ved_data.export.lerobot_reading import install
+
+    install()
+
     dataset = Path(dataset)
     provenance = read_provenance(dataset)
     repo_id = provenance.get("counts", {}).get("repo_id") or LOCAL_REPO_ID
