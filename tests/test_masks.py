@@ -296,3 +296,21 @@ def test_mask_registry_errors_are_clear(tmp_path):
         get_mask_backend("precomputed", folder=tmp_path / "missing")
     with pytest.raises(VedError, match="bad options"):
         get_mask_backend("depth_region", dilation=3)
+
+
+@pytest.mark.parametrize("shape", [(5, 7, 9), (3, 48, 64), (1, 5, 5)])
+def test_the_packed_store_writes_the_same_stream_as_the_stacked_encoder(shape, tmp_path):
+    """The masks stage packs frames into an on-disk store as it makes them (memory bounded by a
+    frame, not the episode); its stream must equal encode_masks of the stacked frames, also when a
+    frame's pixel count is not a multiple of 8."""
+    from ved_data.perception.mask_codec import PackedMaskStore
+
+    masks = np.random.default_rng(0).random(shape) > 0.7
+    store = PackedMaskStore(tmp_path / "scratch.npy", *shape)
+    for t, mask in enumerate(masks):
+        store[t] = mask
+    assert (store[shape[0] - 1] == masks[-1]).all() and store.area(0) == int(masks[0].sum())
+    store.write(tmp_path / "masks.bin")
+    store.close()
+    assert (tmp_path / "masks.bin").read_bytes() == encode_masks(masks)
+    assert not (tmp_path / "scratch.npy").exists()

@@ -80,3 +80,62 @@ def iter_decode_masks(path: Path) -> Iterator[np.ndarray]:
             end_bit = consumed_bits + bits
             del pending[: end_bit // 8]
             consumed_bits = end_bit % 8
+
+
+class PackedMaskStore:
+    """An episode's masks while a stage works on them: one bit-packed row per frame in a
+    memory-mapped scratch file, so that memory holds a few frames, not the episode (a 10-minute
+    720p episode is 16.6 GB of bools, 2 GB of bits). ``store[t]`` unpacks frame ``t`` to ``(H, W)``
+    bool, ``store[t] = mask`` packs it; ``area(t)`` counts its pixels."""
+
+    def __init__(self, path: Path, count: int, height: int, width: int):
+        self.path = Path(path)
+        self.shape = (int(count), int(height), int(width))
+        self.ndim = 3
+        self._bits = height * width
+        self._rows = np.lib.format.open_memmap(self.path, mode="w+", dtype=np.uint8,
+                                               shape=(max(1, count), (self._bits + 7) // 8))
+        self._areas = np.zeros(count, dtype=np.int64)
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, t: int) -> np.ndarray:
+        return np.unpackbits(self._rows[t], count=self._bits).astype(bool).reshape(self.shape[1:])
+
+    def __setitem__(self, t: int, mask: np.ndarray) -> None:
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != self.shape[1:]:
+            raise VedError(f"mask store: frame {t} is {mask.shape}, the episode's frames are {self.shape[1:]}")
+        self._rows[t] = np.packbits(mask, axis=None)
+        self._areas[t] = int(np.count_nonzero(mask))
+
+    def area(self, t: int) -> int:
+        return int(self._areas[t])
+
+    def areas(self) -> np.ndarray:
+        return self._areas.copy()
+
+    def write(self, path: Path) -> None:
+        """The stream :func:`encode_masks` would write for the stacked frames, written frame by frame."""
+        count, height, width = self.shape
+        compressor = zlib.compressobj(6)
+        leftover = np.zeros(0, dtype=bool)          # bits of the last frame that did not fill a byte
+        with open(path, "wb") as out:
+            out.write(_HEADER.pack(_ENCODING_MAGIC, _ENCODING_VERSION, count, height, width))
+            for t in range(count):
+                bits = np.unpackbits(self._rows[t], count=self._bits).astype(bool)
+                if leftover.size:
+                    bits = np.concatenate([leftover, bits])
+                whole = bits.size - bits.size % 8
+                out.write(compressor.compress(np.packbits(bits[:whole]).tobytes()))
+                leftover = bits[whole:]
+            if leftover.size:
+                out.write(compressor.compress(np.packbits(leftover).tobytes()))
+            out.write(compressor.flush())
+
+    def close(self) -> None:
+        """Drop the scratch file."""
+        del self._rows
+        self.path.unlink(missing_ok=True)
+

@@ -64,17 +64,18 @@ def check_mask_consistency(masks: np.ndarray, measured: np.ndarray,
     """Which measured frames' masks agree with their measured neighbours.
 
     Args:
-        masks: ``(T, H, W)`` bool.
+        masks: ``(T, H, W)`` bool, or a :class:`~ved_data.perception.mask_codec.PackedMaskStore`.
         measured: ``(T,)`` bool, frames whose mask was computed (others are not judged and not trusted).
         config: thresholds.
     """
     config = config or ConsistencyConfig()
-    masks = np.asarray(masks)
+    if not hasattr(masks, "area"):
+        masks = np.asarray(masks)
     measured = np.asarray(measured, dtype=bool)
     if masks.ndim != 3 or measured.shape != (masks.shape[0],):
         raise VedError(f"check_mask_consistency: masks (T, H, W) and measured (T,), got {masks.shape}, {measured.shape}")
     t = masks.shape[0]
-    areas = masks.reshape(t, -1).sum(axis=1).astype(np.float64)
+    areas = (masks.areas() if hasattr(masks, "areas") else masks.reshape(t, -1).sum(axis=1)).astype(np.float64)
     trusted = measured.copy()
     area_change = np.full(t, np.nan)
     overlap = np.full(t, np.nan)
@@ -126,8 +127,10 @@ def fill_from_neighbours(masks: np.ndarray, sources: np.ndarray, targets: np.nda
         if not picks:
             continue
         union = np.logical_or.reduce([masks[s] for s in picks])
-        if keep_shrunken and masks[row].sum() <= union.sum():
-            union |= masks[row]
+        if keep_shrunken:
+            own = masks[row]
+            if own.sum() <= union.sum():
+                union |= own
         masks[row] = union
         filled[row] = True
     return filled

@@ -20,6 +20,7 @@ import numpy as np
 from ved_data import artifacts
 from ved_data.capture import CaptureMeta, read_color, read_depth_raw
 from ved_data.perception.backends import get_mask_backend
+from ved_data.perception.mask_codec import PackedMaskStore
 from ved_data.perception.mask_consistency import check_mask_consistency, fill_from_neighbours
 from ved_data.perception.masks import MaskConfig
 from ved_data.recipe import Recipe
@@ -27,6 +28,7 @@ from ved_data.stages.base import RunOptions, Stage, StageContext
 
 
 MAX_BORROW_FRAMES = 5
+SCRATCH_FILE = "masks-scratch.npy"
 
 
 def borrow_neighbour_masks(masks: np.ndarray, measured: np.ndarray, max_frames: int) -> np.ndarray:
@@ -74,7 +76,8 @@ class MasksStage(Stage):
         K = (camera.fx, camera.fy, camera.cx, camera.cy)
         backend = make_mask_backend(ctx.recipe, ctx.episode.name if ctx.episode else "")
         needs_landmarks = backend.name != "precomputed"
-        masks = np.zeros((len(frames["frame_index"]), camera.height, camera.width), dtype=bool)
+        # Frames are packed as they are made (an on-disk scratch file, dropped at the end).
+        masks = PackedMaskStore(ctx.output / SCRATCH_FILE, len(frames["frame_index"]), camera.height, camera.width)
         methods: Counter = Counter()
         has_landmarks = np.isfinite(hands["landmarks_px"]).all(axis=2).any(axis=1)
         for row, (path, index) in enumerate(zip(frames["depth_path"], frames["frame_index"])):
@@ -92,7 +95,9 @@ class MasksStage(Stage):
         methods["empty"] = int((~measured & ~borrowed).sum())
         methods["untrusted"] = int((measured & ~consistency.trusted).sum())
         methods["repaired_from_neighbours"] = int(consistency.repaired.sum())
-        artifacts.write_masks(ctx.output / artifacts.MASKS_FILE, masks)
+        masks.write(ctx.output / artifacts.MASKS_FILE)
+        areas = masks.areas()
+        masks.close()
         artifacts.write_table(ctx.output / artifacts.MASK_FRAMES_TABLE, {
             "frame_index": np.asarray(frames["frame_index"], dtype=np.int64),
             # Only a measured mask that agrees with its neighbours may lend its unmasked pixels to
@@ -100,10 +105,10 @@ class MasksStage(Stage):
             "mask_trusted": consistency.trusted & measured,
             "mask_repaired": consistency.repaired,
             "mask_borrowed": borrowed,
-            "mask_px": masks.reshape(len(masks), -1).sum(axis=1).astype(np.int64),
+            "mask_px": areas,
             "area_change": consistency.area_change,
             "overlap": consistency.overlap,
         })
         for method, count in methods.items():
             ctx.count(f"mask_{method}", count)
-        ctx.count("mask_px_mean", int(masks.sum() / max(1, int(masks.any(axis=(1, 2)).sum()))))
+        ctx.count("mask_px_mean", int(areas.sum() / max(1, int((areas > 0).sum()))))
