@@ -3,6 +3,8 @@
 `ingest` remembers the raw root and the recipe in the workspace, so `canonicalize` and `status`
 need only `--workspace`. Both run the cached stage chain: stages whose inputs and parameters are
 unchanged are skipped, so re-running a command costs only the validation of its cache keys.
+Commands that write (`ingest`, `canonicalize`, `clean`) hold the workspace lock while they run;
+`status` only reads.
 """
 
 from __future__ import annotations
@@ -29,12 +31,15 @@ from ved_data.recipe import Recipe, load_recipe, recipe_from_dict
 from ved_data.stages import check_recipe, stage_by_name
 from ved_data.stages.base import RunOptions
 from ved_data.workspace import (
+    TMP_MARKER,
     Workspace,
+    check_workspace_path,
     is_dataset_dir,
     read_json,
     read_manifest,
     repo_id_parts,
     show_dataset_at,
+    workspace_lock,
     write_json_atomic,
 )
 
@@ -65,7 +70,18 @@ class WorkspaceState:
         )
 
 
+class NothingSucceededError(VedError):
+    """Every episode failed; `report` says where and why (the message lists the reasons too)."""
+
+    def __init__(self, message: str, report: RunReport | None = None):
+        reasons = "; ".join(f"{ep} at {stage}: {reason}" for ep, stage, reason in (report.failures() if report else []))
+        super().__init__(f"{message} ({reasons})" if reasons else message)
+        self.headline = message
+        self.report = report
+
+
 def load_state(ws: Workspace) -> WorkspaceState:
+    check_workspace_path(ws.root)
     if not ws.state_file.is_file():
         raise VedError(f"{ws.root}: not a ved-data workspace yet; run `ved-data ingest RAW --task TASK` first")
     return WorkspaceState.from_dict(read_json(ws.state_file))
@@ -99,16 +115,35 @@ def ingest(
     jobs: int = 1,
     on_episode_done: Callable[[EpisodeReport], None] | None = None,
     on_stage: Callable[[str, str], None] | None = None,
+    wait: bool = False,
 ) -> RunReport:
-    """Run ingest → hands → masks → frames → actions for every episode under `raw_root`."""
+    """Run ingest → hands → masks → frames → actions for every episode under `raw_root`.
+
+    The raw root is stored absolute; ingesting a moved raw root into the same workspace finds the
+    work cached (the keys follow the content) and re-points the stored frame paths.
+    """
     ws = Workspace(Path(workspace))
+    raw_root = Path(os.path.abspath(raw_root))
     recipe = apply_overrides(load_recipe(task), overrides)
     check_recipe(recipe)
-    folders = discover_episodes(Path(raw_root))
-    ws.root.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(ws.state_file, WorkspaceState(Path(raw_root).resolve(), recipe).to_dict())
-    logger.info("ingest: %d episode(s) from %s, task %s", len(folders), raw_root, recipe.task.name)
-    return run_episodes(ws, folders, INGEST_STAGES, recipe, RunOptions(), jobs, on_episode_done, on_stage)
+    folders = discover_episodes(raw_root)
+    with workspace_lock(ws.root, "ingest", wait):
+        if ws.state_file.is_file():
+            previous = Path(read_json(ws.state_file).get("raw_root", ""))
+            if previous != raw_root:
+                logger.info("raw root changed from %s to %s; unchanged episodes stay cached", previous, raw_root)
+        write_json_atomic(ws.state_file, WorkspaceState(raw_root, recipe).to_dict())
+        logger.info("ingest: %d episode(s) from %s, task %s", len(folders), raw_root, recipe.task.name)
+        return run_episodes(ws, folders, INGEST_STAGES, recipe, RunOptions(), jobs, on_episode_done, on_stage)
+
+
+def raw_episode_folders(ws: Workspace, state: WorkspaceState) -> list[Path]:
+    """The episodes under the raw root `ingest` recorded; one line saying what to do if it moved."""
+    if not state.raw_root.is_dir():
+        raise VedError(f"{state.raw_root}: the raw root recorded by `ved-data ingest` is gone; if you moved it, "
+                       f"run `ved-data ingest NEW_PATH --task {state.recipe.task.name} -w {ws.root}` "
+                       "(finished work stays cached)")
+    return discover_episodes(state.raw_root)
 
 
 def default_dataset_name(recipe: Recipe, options: RunOptions) -> str:
@@ -130,17 +165,31 @@ def canonicalize(
     jobs: int = 1,
     on_episode_done: Callable[[EpisodeReport], None] | None = None,
     on_stage: Callable[[str, str], None] | None = None,
+    wait: bool = False,
+    force_output: bool = False,
 ) -> CanonicalizeResult:
-    """Run canonical (and anything stale before it) per episode, then export one LeRobot dataset."""
+    """Run canonical (and anything stale before it) per episode, then export one LeRobot dataset.
+
+    When no episode makes it through, `NothingSucceededError` carries the report (and the reasons).
+    `--output` must be empty, absent, or a dataset ved-data wrote (`force_output` replaces anything).
+    """
     ws = Workspace(Path(workspace))
     state = load_state(ws)
     recipe = apply_overrides(state.recipe, overrides)
     check_recipe(recipe)
-    folders = discover_episodes(state.raw_root)
+    output = Path(os.path.abspath(options.output)) if options.output is not None else None
+    if output is not None:
+        check_output(output, force_output)
+    folders = raw_episode_folders(ws, state)
+    with workspace_lock(ws.root, "canonicalize", wait):
+        return _canonicalize_locked(ws, folders, recipe, options, output, jobs, on_episode_done, on_stage)
+
+
+def _canonicalize_locked(ws, folders, recipe, options, output, jobs, on_episode_done, on_stage) -> CanonicalizeResult:
     report = run_episodes(ws, folders, CANONICAL_STAGES, recipe, options, jobs, on_episode_done, on_stage)
     done = [e for e in report.episodes if e.failed is None and e.artifact("canonical") is not None]
     if not done:
-        raise VedError("no episode made it through canonicalization; see `ved-data status` for the reasons")
+        raise NothingSucceededError("no episode made it through canonicalization", report)
     export = stage_by_name("export")
     dataset_name = options.dataset_name or default_dataset_name(recipe, options)
     upstream = {f"{e.episode}/{stage}": e.artifact(stage) for e in done for stage in ("ingest", "actions", "canonical")}
@@ -155,8 +204,8 @@ def canonicalize(
     summary = dataset_summary(outcome.path)
     artifact = Path(summary["path"])
     dataset_path = show_current_dataset(ws, summary["repo_id"], artifact)
-    if options.output is not None:
-        dataset_path = _publish(artifact, Path(options.output))
+    if output is not None:
+        dataset_path = _publish(artifact, output)
     summary["artifact"] = str(artifact)
     summary["path"] = str(dataset_path)
     return CanonicalizeResult(report, dataset_path, summary)
@@ -208,13 +257,44 @@ def lerobot_home() -> Path:
     return Path(hf_home).expanduser() / "lerobot"
 
 
+#: What marks a dataset folder as written by ved-data (the export stage's provenance file).
+PROVENANCE_MARKER = Path("meta") / "ved_data.json"
+
+
+def check_output(output: Path, force: bool) -> None:
+    """Refuse an `--output` that holds something ved-data did not write, before any work is done.
+
+    Absent, an empty folder, or a dataset ved-data exported (its `meta/ved_data.json`) may be
+    replaced; anything else is the user's and is refused unless `force` says to replace it.
+    """
+    check_workspace_path(output.parent)
+    if force or not os.path.lexists(output):
+        return
+    if output.is_dir() and not output.is_symlink():
+        if not any(output.iterdir()) or (output / PROVENANCE_MARKER).is_file():
+            return
+        what = "a folder with files ved-data did not write"
+    else:
+        what = "a file" if not output.is_symlink() else "a symlink"
+    raise VedError(f"{output}: --output is {what}; choose an empty or new folder, or pass --force to replace it")
+
+
 def _publish(dataset_path: Path, output: Path) -> Path:
-    """Copy the cached dataset to `--output` (the cache stays the source of truth)."""
+    """Copy the cached dataset to `--output` (the cache stays the source of truth).
+
+    Built in a temporary sibling and swapped in whole; temporary siblings of `output` that a
+    killed run left behind (and no live process owns) are removed first.
+    """
     import shutil
 
-    from ved_data.workspace import atomic_artifact
+    from ved_data.workspace import atomic_artifact, owned_by_live_run
 
-    output = output.resolve()
+    output.parent.mkdir(parents=True, exist_ok=True)
+    for leftover in output.parent.glob(f"{output.name}{TMP_MARKER}*"):
+        if leftover.is_dir() and not leftover.is_symlink() and not owned_by_live_run(leftover.name):
+            shutil.rmtree(leftover, ignore_errors=True)
+    if os.path.lexists(output) and not output.is_dir():
+        output.unlink()  # a file or symlink the caller allowed to be replaced (--force)
     with atomic_artifact(output) as tmp:
         shutil.copytree(dataset_path, tmp, dirs_exist_ok=True)
     return output
@@ -312,11 +392,21 @@ def downstream_stages(stage: str) -> list[str]:
     return downstream_of(stage)
 
 
-def clean(workspace: Path, stage: str) -> list[Path]:
+def clean(workspace: Path, stage: str, wait: bool = False) -> list[Path]:
     """Remove `stage`'s artifacts (all episodes) and those of every stage that depends on it."""
+    from ved_data.stages import STAGE_NAMES
+
+    if stage not in STAGE_NAMES:
+        raise VedError(f"unknown stage {stage!r}; stages are {', '.join(STAGE_NAMES)}")
+    ws = Workspace(Path(workspace))
+    load_state(ws)
+    with workspace_lock(ws.root, "clean", wait):
+        return _clean_locked(ws, stage)
+
+
+def _clean_locked(ws: Workspace, stage: str) -> list[Path]:
     import shutil
 
-    ws = Workspace(Path(workspace))
     removed: list[Path] = []
     for name in downstream_stages(stage):
         if name == "export":

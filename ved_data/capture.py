@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -147,9 +148,38 @@ class RawEpisode:
         )
 
 
+JPEG_START, JPEG_END = b"\xff\xd8", b"\xff\xd9"
+PNG_SIGNATURE, PNG_END = b"\x89PNG\r\n\x1a\n", b"IEND\xaeB`\x82"
+
+
+def _read_image(path: Path, kind: str, frame: int | None) -> np.ndarray:
+    """Decode an image file completely, refusing a truncated one.
+
+    OpenCV hands back a half-decoded JPEG (the missing rows grey) with only a libjpeg warning on
+    the terminal, and a PNG cut after its last pixel row decodes without complaint; so the file's
+    own end marker (JPEG EOI, PNG IEND) is checked on the bytes before they are decoded.
+    Damage inside a complete PNG fails its CRC and the decode; damage inside a complete JPEG's
+    entropy-coded data is not detectable without the decoder's warnings, which OpenCV does not return.
+    """
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise CaptureError(f"{kind} image is missing", path=path, frame=frame) from None
+    except OSError as error:
+        raise CaptureError(f"{kind} image cannot be read ({error.strerror})", path=path, frame=frame) from None
+    if data.startswith(JPEG_START) and not data.rstrip(b"\x00").endswith(JPEG_END):
+        raise CaptureError(f"{kind} JPEG is truncated (no end-of-image marker; {len(data)} bytes)", path=path, frame=frame)
+    if data.startswith(PNG_SIGNATURE) and not data.endswith(PNG_END):
+        raise CaptureError(f"{kind} PNG is truncated (no IEND chunk; {len(data)} bytes)", path=path, frame=frame)
+    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+    if image is None:
+        raise CaptureError(f"{kind} image cannot be decoded (corrupt or not an image)", path=path, frame=frame)
+    return image
+
+
 def read_color(path: Path, frame: int | None = None) -> np.ndarray:
-    """Read an 8-bit colour frame as RGB; a clear `CaptureError` if it cannot be read."""
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    """Read an 8-bit colour frame as RGB; a clear `CaptureError` if it cannot be read or is truncated."""
+    image = _read_image(path, "colour", frame)
     if image is None:
         raise CaptureError("colour image cannot be read (missing or corrupt file)", path=path, frame=frame)
     if image.dtype != np.uint8:
@@ -162,8 +192,8 @@ def read_color(path: Path, frame: int | None = None) -> np.ndarray:
 
 
 def read_depth_raw(path: Path, frame: int | None = None) -> np.ndarray:
-    """Read a depth frame as its raw uint16 values; a clear `CaptureError` otherwise."""
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    """Read a depth frame as its raw uint16 values; a clear `CaptureError` otherwise (truncation included)."""
+    image = _read_image(path, "depth", frame)
     if image is None:
         raise CaptureError("depth image cannot be read (missing or corrupt file)", path=path, frame=frame)
     if image.dtype != np.uint16 or image.ndim != 2:
@@ -239,9 +269,10 @@ def open_episode(folder: Path) -> RawEpisode:
     """Validate the episode's metadata and frame index (cheap: no pixels are decoded).
 
     Per-frame checks (readability, sizes, dtypes) happen in `validate_frames`, which the ingest
-    stage runs once and caches.
+    stage runs once and caches. The folder is made absolute (not resolved: a symlinked raw root
+    keeps its name), so the frame paths stages store do not depend on the working directory.
     """
-    folder = Path(folder)
+    folder = Path(os.path.abspath(folder))
     meta = load_capture_meta(folder)
     color_paths, depth_paths = _index_frames(folder)
     _check_timestamps(meta, len(color_paths), folder / CAPTURE_FILE)

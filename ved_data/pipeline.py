@@ -4,11 +4,15 @@ The runner is separate from the stages (as datatrove separates executors from st
 `run_episode` serves the in-process loop and the process pool behind `--jobs`. For each episode it
 walks the stages in dependency order (`execution_order`); a stage whose completed artifact has the current key is skipped, any
 other is run into a temporary folder and swapped in. A `VedError` stops that episode only; it is
-recorded beside the artifacts (and shown by `ved-data status`) and the run goes on.
+recorded beside the artifacts (and shown by `ved-data status`), logged with its reason, and the run
+goes on. A failure is never trusted as a cache: the next run tries that stage again (the input
+may have been fixed, or the failure may have come from the machine, not the data). A full disk
+stops the whole run (`DiskFullError`): nothing more could be written anyway.
 """
 
 from __future__ import annotations
 
+import errno
 import graphlib
 import logging
 import multiprocessing
@@ -22,6 +26,7 @@ from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
 from ved_data.capture import RawEpisode, open_episode
+from ved_data import artifacts
 from ved_data.errors import VedError
 from ved_data.recipe import Recipe
 from ved_data.stages import STAGES, stage_by_name
@@ -29,7 +34,7 @@ from ved_data.stages.base import RunOptions, Stage, StageContext
 from ved_data.workspace import (
     Workspace,
     atomic_artifact,
-    read_json,
+    describe_os_error,
     read_manifest,
     remove_leftovers,
     write_json_atomic,
@@ -116,8 +121,34 @@ class RunReport:
         return self
 
 
+class DiskFullError(VedError):
+    """The workspace's disk is full: the run stops (every further write would fail the same way)."""
+
+
+NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
+
+
 def _record_failure(ws: Workspace, episode: str, stage: Stage, key: str, reason: str) -> None:
-    write_json_atomic(ws.failure_file(episode, stage.name), {"stage": stage.name, "key": key, "reason": reason})
+    try:
+        write_json_atomic(ws.failure_file(episode, stage.name), {"stage": stage.name, "key": key, "reason": reason})
+    except OSError as error:  # e.g. the disk that just filled up; the failure is still reported
+        logger.debug("could not record the failure of %s/%s: %s", episode, stage.name, error)
+
+
+def _raw_files_moved(stage: Stage, artifact_dir: Path, episode: RawEpisode | None) -> bool:
+    """Whether a cached ingest artifact lists raw frames at other paths than the episode's own.
+
+    The ingest key fingerprints the raw files' content (names, sizes, times), not where they lie,
+    so a moved raw root finds its ingest artifact cached; the paths in that artifact's frame table
+    (which later stages read) must then be re-pointed before anything downstream uses them.
+    """
+    if stage.name != "ingest" or episode is None:
+        return False
+    try:
+        stored = artifacts.load_table(artifact_dir / artifacts.FRAMES_TABLE)["color_path"]
+    except (OSError, KeyError, ValueError):
+        return True
+    return [str(p) for p in stored] != [str(p) for p in episode.color_paths]
 
 
 def _clear_failure(ws: Workspace, episode: str, stage: Stage) -> None:
@@ -139,13 +170,10 @@ def run_stage(
     artifact_dir = stage_root / key
     manifest = read_manifest(artifact_dir)
     if manifest is not None and manifest.get("key") == key:
-        return StageOutcome(stage.name, "skipped", key, path=artifact_dir, counters=manifest.get("counters", {}))
-    if failure_owner is not None:
-        failure_path = ws.failure_file(failure_owner, stage.name)
-        if failure_path.is_file():
-            previous = read_json(failure_path)
-            if previous.get("key") == key:
-                return StageOutcome(stage.name, "failed", key, reason=previous.get("reason"))
+        if not _raw_files_moved(stage, artifact_dir, episode):
+            return StageOutcome(stage.name, "skipped", key, path=artifact_dir, counters=manifest.get("counters", {}))
+        logger.info("%s: raw frames are now under %s (same content, new place); re-pointing the ingest artifact",
+                    failure_owner, episode.folder if episode else "?")
     started = time.perf_counter()
     try:
         with atomic_artifact(artifact_dir) as tmp:
@@ -172,8 +200,10 @@ def run_stage(
                     "files": sorted(p.name for p in tmp.iterdir()),
                 },
             )
-    except VedError as error:
-        reason = str(error)
+    except (VedError, OSError) as error:
+        if isinstance(error, OSError) and error.errno in NO_SPACE:
+            raise DiskFullError(describe_os_error(error)) from error
+        reason = describe_os_error(error) if isinstance(error, OSError) else str(error)
         logger.warning("%s: stage %s failed: %s", failure_owner or stage_root.parent.name, stage.name, reason)
         if failure_owner is not None:
             _record_failure(ws, failure_owner, stage, key, reason)
@@ -202,6 +232,7 @@ def run_episode(
         episode = open_episode(Path(episode_folder))
     except VedError as error:
         ingest = stage_by_name("ingest")
+        logger.warning("%s: cannot be opened: %s", name, error)
         _record_failure(ws, name, ingest, "unopenable", str(error))
         report.outcomes.append(StageOutcome("ingest", "failed", reason=str(error)))
         return report
@@ -277,7 +308,9 @@ def run_episodes(
     of episodes. One failing episode never stops the others.
     """
     ws.root.mkdir(parents=True, exist_ok=True)
-    remove_leftovers(ws.episodes_root)
+    swept = remove_leftovers(ws.episodes_root) + remove_leftovers(ws.datasets_root)
+    if swept:
+        logger.info("removed %d temporary folder(s) left by an interrupted run", swept)
     report = RunReport()
     results: dict[str, EpisodeReport] = {}
     if jobs <= 1 or len(episode_folders) <= 1:

@@ -132,6 +132,7 @@ class ExportStage(Stage):
                     logger.info("exported %s: %d frames", episode, len(kept))
             finally:
                 dataset.finalize()
+        sort_stats_keys(root)
         ctx.count("episodes", lerobot_episodes)
         ctx.count("frames", total_frames)
         ctx.count("frames_subsampled", frames_subsampled)
@@ -161,6 +162,18 @@ class ExportStage(Stage):
         }
         (root / PROVENANCE_FILE).write_text(json.dumps(provenance, indent=2))
         (ctx.output / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
+
+
+def sort_stats_keys(root: Path) -> None:
+    """Rewrite `meta/stats.json` with its keys sorted, so identical inputs give identical bytes.
+
+    lerobot's `aggregate_stats` collects the feature keys in a set, so their order (and the file's
+    bytes) changes from run to run with Python's string hashing. Written as lerobot writes it.
+    """
+    path = root / "meta" / "stats.json"
+    if path.is_file():
+        stats = json.loads(path.read_text())
+        path.write_text(json.dumps(stats, indent=4, ensure_ascii=False, sort_keys=True))
 
 
 def dataset_summary(export_dir: Path) -> dict[str, Any]:
