@@ -39,7 +39,7 @@ def default_repo_id(recipe: Recipe, options: RunOptions) -> str:
 
 class ExportStage(Stage):
     name = "export"
-    version = 1
+    version = 2
     per_episode = False
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
