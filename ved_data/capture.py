@@ -164,7 +164,7 @@ def _read_image(path: Path, kind: str, frame: int | None) -> np.ndarray:
     try:
         data = Path(path).read_bytes()
     except FileNotFoundError:
-        raise CaptureError(f"{kind} image is missing", path=path, frame=frame) from None
+        raise CaptureError(f"{kind} image cannot be read (missing file)", path=path, frame=frame) from None
     except OSError as error:
         raise CaptureError(f"{kind} image cannot be read ({error.strerror})", path=path, frame=frame) from None
     if data.startswith(JPEG_START) and not data.rstrip(b"\x00").endswith(JPEG_END):
@@ -173,15 +173,13 @@ def _read_image(path: Path, kind: str, frame: int | None) -> np.ndarray:
         raise CaptureError(f"{kind} PNG is truncated (no IEND chunk; {len(data)} bytes)", path=path, frame=frame)
     image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED) if data else None
     if image is None:
-        raise CaptureError(f"{kind} image cannot be decoded (corrupt or not an image)", path=path, frame=frame)
+        raise CaptureError(f"{kind} image cannot be read (corrupt or not an image)", path=path, frame=frame)
     return image
 
 
 def read_color(path: Path, frame: int | None = None) -> np.ndarray:
     """Read an 8-bit colour frame as RGB; a clear `CaptureError` if it cannot be read or is truncated."""
     image = _read_image(path, "colour", frame)
-    if image is None:
-        raise CaptureError("colour image cannot be read (missing or corrupt file)", path=path, frame=frame)
     if image.dtype != np.uint8:
         raise CaptureError(f"colour image must be 8-bit, got {image.dtype}", path=path, frame=frame)
     if image.ndim == 2:
@@ -194,8 +192,6 @@ def read_color(path: Path, frame: int | None = None) -> np.ndarray:
 def read_depth_raw(path: Path, frame: int | None = None) -> np.ndarray:
     """Read a depth frame as its raw uint16 values; a clear `CaptureError` otherwise (truncation included)."""
     image = _read_image(path, "depth", frame)
-    if image is None:
-        raise CaptureError("depth image cannot be read (missing or corrupt file)", path=path, frame=frame)
     if image.dtype != np.uint16 or image.ndim != 2:
         channels = 1 if image.ndim == 2 else image.shape[2]
         raise CaptureError(
