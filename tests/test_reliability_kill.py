@@ -85,16 +85,14 @@ def moved_workspace(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]
 def test_canonicalize_killed_twice_recovers_byte_identically(moved_workspace: dict[str, Path], tmp_path: Path) -> None:
     raw = moved_workspace["raw"]
     reference, ws = tmp_path / "reference", tmp_path / "ws"
-    for target in (reference, ws):
-        shutil.copytree(moved_workspace["ws"], target, symlinks=True)
-
+    shutil.copytree(moved_workspace["ws"], ws, symlinks=True)
     gone = _cli("canonicalize", "-w", str(ws))
     assert gone.returncode == 1 and "is gone" in _flat(gone.stderr) and "Traceback" not in gone.stderr
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
-    for target in (reference, ws):  # re-point, typed relative to another working directory
-        again = _cli("ingest", os.path.relpath(raw, elsewhere), "--task", "pour_balls", "-w", str(target), "-j", "1", cwd=elsewhere)
-        assert again.returncode == 3 and "re-pointing the ingest artifact" in _flat(again.stderr)
+    again = _cli("ingest", os.path.relpath(raw, elsewhere), "--task", "pour_balls", "-w", str(ws), "-j", "1", cwd=elsewhere)
+    assert again.returncode == 3 and "re-pointing the ingest artifact" in _flat(again.stderr)  # typed relative, elsewhere
+    shutil.copytree(ws, reference, symlinks=True)
 
     # the reference run, with a cached `ingest` started while it runs: the ingest waits, canonicalize finishes
     log = tmp_path / "ingest.log"
