@@ -363,6 +363,13 @@ def test_truncated_colour_jpeg_and_depth_png_fail_their_episode_naming_file_and_
     assert bad_jpeg.value.path == jpeg and bad_jpeg.value.frame == 1
     with pytest.raises(CaptureError, match="PNG is truncated"):
         read_depth_raw(depth, 2)
+    corrupt = tmp_path / "corrupt.jpg"  # complete, but with zeros inside the entropy-coded data
+    data = bytearray(cv2.imencode(".jpg", image)[1].tobytes())
+    data[len(data) // 2: len(data) // 2 + 100] = bytes(100)
+    corrupt.write_bytes(bytes(data))
+    assert cv2.imread(str(corrupt)) is not None  # OpenCV decodes it, libjpeg only warns
+    with pytest.raises(CaptureError, match="JPEG is corrupt \\(libjpeg: Corrupt JPEG data"):
+        read_color(corrupt, 4)
 
     result = _cli("ingest", str(raw), "--task", "pour_balls", "-w", str(tmp_path / "ws"), "-j", "1")
     assert result.returncode == 1

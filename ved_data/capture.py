@@ -18,10 +18,14 @@ from __future__ import annotations
 import json
 import logging
 import os
+import sys
+import tempfile
+import threading
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Literal
+from typing import Iterator, Literal
 
 import cv2
 import numpy as np
@@ -153,13 +157,13 @@ PNG_SIGNATURE, PNG_END = b"\x89PNG\r\n\x1a\n", b"IEND\xaeB`\x82"
 
 
 def _read_image(path: Path, kind: str, frame: int | None) -> np.ndarray:
-    """Decode an image file completely, refusing a truncated one.
+    """Decode an image file completely, refusing a truncated or corrupt one.
 
-    OpenCV hands back a half-decoded JPEG (the missing rows grey) with only a libjpeg warning on
-    the terminal, and a PNG cut after its last pixel row decodes without complaint; so the file's
-    own end marker (JPEG EOI, PNG IEND) is checked on the bytes before they are decoded.
-    Damage inside a complete PNG fails its CRC and the decode; damage inside a complete JPEG's
-    entropy-coded data is not detectable without the decoder's warnings, which OpenCV does not return.
+    OpenCV hands back a damaged JPEG decoded anyway (missing rows grey) with only a libjpeg
+    warning on the terminal, and a PNG cut after its last pixel row decodes without complaint.
+    So the file's own end marker (JPEG EOI, PNG IEND) is checked on the bytes, and libjpeg's
+    warnings are read from the decode itself (`_libjpeg_warnings`). Damage inside a complete PNG
+    fails its CRC and the decode.
     """
     try:
         data = Path(path).read_bytes()
@@ -167,14 +171,60 @@ def _read_image(path: Path, kind: str, frame: int | None) -> np.ndarray:
         raise CaptureError(f"{kind} image cannot be read (missing file)", path=path, frame=frame) from None
     except OSError as error:
         raise CaptureError(f"{kind} image cannot be read ({error.strerror})", path=path, frame=frame) from None
-    if data.startswith(JPEG_START) and not data.rstrip(b"\x00").endswith(JPEG_END):
+    is_jpeg = data.startswith(JPEG_START)
+    if is_jpeg and not data.rstrip(b"\x00").endswith(JPEG_END):
         raise CaptureError(f"{kind} JPEG is truncated (no end-of-image marker; {len(data)} bytes)", path=path, frame=frame)
     if data.startswith(PNG_SIGNATURE) and not data.endswith(PNG_END):
         raise CaptureError(f"{kind} PNG is truncated (no IEND chunk; {len(data)} bytes)", path=path, frame=frame)
-    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+    buffer = np.frombuffer(data, dtype=np.uint8)
+    if is_jpeg:
+        with _libjpeg_warnings() as warnings:
+            image = cv2.imdecode(buffer, cv2.IMREAD_UNCHANGED)
+        if warnings:
+            raise CaptureError(f"{kind} JPEG is corrupt (libjpeg: {warnings[0]})", path=path, frame=frame)
+    else:
+        image = cv2.imdecode(buffer, cv2.IMREAD_UNCHANGED) if data else None
     if image is None:
         raise CaptureError(f"{kind} image cannot be read (corrupt or not an image)", path=path, frame=frame)
     return image
+
+
+_STDERR_LOCK = threading.Lock()
+_stderr_sink = None
+LIBJPEG_WARNING_WORDS = ("Corrupt JPEG", "Premature end of JPEG", "Bogus", "Invalid JPEG", "JPEG datastream")
+
+
+@contextmanager
+def _libjpeg_warnings() -> Iterator[list[str]]:
+    """Collect what libjpeg prints on file descriptor 2 during the block ("Corrupt JPEG data: ...").
+
+    OpenCV returns no warnings from its JPEG decoder; libjpeg writes them straight to stderr from
+    C, so fd 2 is pointed at a reusable temporary file for the one decode (serialised across
+    threads). Other native output caught meanwhile is logged at DEBUG.
+    """
+    global _stderr_sink
+    found: list[str] = []
+    with _STDERR_LOCK:
+        if _stderr_sink is None:
+            _stderr_sink = tempfile.TemporaryFile(mode="w+b")
+        sink = _stderr_sink
+        sink.seek(0)
+        sink.truncate()
+        sys.stderr.flush()
+        saved = os.dup(2)
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield found
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            text = sink.read().decode(errors="replace")
+    for line in text.splitlines():
+        if any(word in line for word in LIBJPEG_WARNING_WORDS):
+            found.append(line.strip())
+        elif line.strip():
+            logger.debug("native output while decoding: %s", line)
 
 
 def read_color(path: Path, frame: int | None = None) -> np.ndarray:
