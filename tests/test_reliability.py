@@ -11,6 +11,7 @@ from __future__ import annotations
 import errno
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -373,8 +374,9 @@ def test_truncated_colour_jpeg_and_depth_png_fail_their_episode_naming_file_and_
 
     result = _cli("ingest", str(raw), "--task", "pour_balls", "-w", str(tmp_path / "ws"), "-j", "1")
     assert result.returncode == 1
-    assert f"episode_000 at ingest: {jpeg}: frame 1: colour JPEG is truncated" in result.stderr
-    assert f"episode_001 at ingest: {depth}: frame 2: depth PNG is truncated" in result.stderr
+    # the stage that decodes first reports it (ingest today; hands once ingest checks headers only)
+    assert re.search(rf"episode_000 at (ingest|hands): {re.escape(str(jpeg))}: frame 1: colour JPEG is truncated", result.stderr)
+    assert re.search(rf"episode_001 at (ingest|hands): {re.escape(str(depth))}: frame 2: depth PNG is truncated", result.stderr)
     assert f"episode_002 at actions: {NO_HAND_FAILURE}" in result.stderr  # the good one went on
 
 
