@@ -17,10 +17,15 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import sys
+import tempfile
+import threading
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Literal
+from typing import Iterator, Literal
 
 import cv2
 import numpy as np
@@ -147,11 +152,84 @@ class RawEpisode:
         )
 
 
-def read_color(path: Path, frame: int | None = None) -> np.ndarray:
-    """Read an 8-bit colour frame as RGB; a clear `CaptureError` if it cannot be read."""
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+JPEG_START, JPEG_END = b"\xff\xd8", b"\xff\xd9"
+PNG_SIGNATURE, PNG_END = b"\x89PNG\r\n\x1a\n", b"IEND\xaeB`\x82"
+
+
+def _read_image(path: Path, kind: str, frame: int | None) -> np.ndarray:
+    """Decode an image file completely, refusing a truncated or corrupt one.
+
+    OpenCV hands back a damaged JPEG decoded anyway (missing rows grey) with only a libjpeg
+    warning on the terminal, and a PNG cut after its last pixel row decodes without complaint.
+    So the file's own end marker (JPEG EOI, PNG IEND) is checked on the bytes, and libjpeg's
+    warnings are read from the decode itself (`_libjpeg_warnings`). Damage inside a complete PNG
+    fails its CRC and the decode.
+    """
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise CaptureError(f"{kind} image cannot be read (missing file)", path=path, frame=frame) from None
+    except OSError as error:
+        raise CaptureError(f"{kind} image cannot be read ({error.strerror})", path=path, frame=frame) from None
+    is_jpeg = data.startswith(JPEG_START)
+    if is_jpeg and not data.rstrip(b"\x00").endswith(JPEG_END):
+        raise CaptureError(f"{kind} JPEG is truncated (no end-of-image marker; {len(data)} bytes)", path=path, frame=frame)
+    if data.startswith(PNG_SIGNATURE) and not data.endswith(PNG_END):
+        raise CaptureError(f"{kind} PNG is truncated (no IEND chunk; {len(data)} bytes)", path=path, frame=frame)
+    buffer = np.frombuffer(data, dtype=np.uint8)
+    if is_jpeg:
+        with _libjpeg_warnings() as warnings:
+            image = cv2.imdecode(buffer, cv2.IMREAD_UNCHANGED)
+        if warnings:
+            raise CaptureError(f"{kind} JPEG is corrupt (libjpeg: {warnings[0]})", path=path, frame=frame)
+    else:
+        image = cv2.imdecode(buffer, cv2.IMREAD_UNCHANGED) if data else None
     if image is None:
-        raise CaptureError("colour image cannot be read (missing or corrupt file)", path=path, frame=frame)
+        raise CaptureError(f"{kind} image cannot be read (corrupt or not an image)", path=path, frame=frame)
+    return image
+
+
+_STDERR_LOCK = threading.Lock()
+_stderr_sink = None
+LIBJPEG_WARNING_WORDS = ("Corrupt JPEG", "Premature end of JPEG", "Bogus", "Invalid JPEG", "JPEG datastream")
+
+
+@contextmanager
+def _libjpeg_warnings() -> Iterator[list[str]]:
+    """Collect what libjpeg prints on file descriptor 2 during the block ("Corrupt JPEG data: ...").
+
+    OpenCV returns no warnings from its JPEG decoder; libjpeg writes them straight to stderr from
+    C, so fd 2 is pointed at a reusable temporary file for the one decode (serialised across
+    threads). Other native output caught meanwhile is logged at DEBUG.
+    """
+    global _stderr_sink
+    found: list[str] = []
+    with _STDERR_LOCK:
+        if _stderr_sink is None:
+            _stderr_sink = tempfile.TemporaryFile(mode="w+b")
+        sink = _stderr_sink
+        sink.seek(0)
+        sink.truncate()
+        sys.stderr.flush()
+        saved = os.dup(2)
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield found
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            text = sink.read().decode(errors="replace")
+    for line in text.splitlines():
+        if any(word in line for word in LIBJPEG_WARNING_WORDS):
+            found.append(line.strip())
+        elif line.strip():
+            logger.debug("native output while decoding: %s", line)
+
+
+def read_color(path: Path, frame: int | None = None) -> np.ndarray:
+    """Read an 8-bit colour frame as RGB; a clear `CaptureError` if it cannot be read or is truncated."""
+    image = _read_image(path, "colour", frame)
     if image.dtype != np.uint8:
         raise CaptureError(f"colour image must be 8-bit, got {image.dtype}", path=path, frame=frame)
     if image.ndim == 2:
@@ -162,10 +240,8 @@ def read_color(path: Path, frame: int | None = None) -> np.ndarray:
 
 
 def read_depth_raw(path: Path, frame: int | None = None) -> np.ndarray:
-    """Read a depth frame as its raw uint16 values; a clear `CaptureError` otherwise."""
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise CaptureError("depth image cannot be read (missing or corrupt file)", path=path, frame=frame)
+    """Read a depth frame as its raw uint16 values; a clear `CaptureError` otherwise (truncation included)."""
+    image = _read_image(path, "depth", frame)
     if image.dtype != np.uint16 or image.ndim != 2:
         channels = 1 if image.ndim == 2 else image.shape[2]
         raise CaptureError(
@@ -239,9 +315,10 @@ def open_episode(folder: Path) -> RawEpisode:
     """Validate the episode's metadata and frame index (cheap: no pixels are decoded).
 
     Per-frame checks (readability, sizes, dtypes) happen in `validate_frames`, which the ingest
-    stage runs once and caches.
+    stage runs once and caches. The folder is made absolute (not resolved: a symlinked raw root
+    keeps its name), so the frame paths stages store do not depend on the working directory.
     """
-    folder = Path(folder)
+    folder = Path(os.path.abspath(folder))
     meta = load_capture_meta(folder)
     color_paths, depth_paths = _index_frames(folder)
     _check_timestamps(meta, len(color_paths), folder / CAPTURE_FILE)

@@ -94,7 +94,7 @@ def validate_frame_headers(episode: RawEpisode) -> None:
 
 class IngestStage(Stage):
     name = "ingest"
-    version = 1  # its output (the frame index) is unchanged by header-only validation
+    version = 2  # 2: raw paths stored absolute (#17); header-only validation left the frame index unchanged
 
     def input_fingerprint(self, episode: RawEpisode | None) -> str:
         assert episode is not None

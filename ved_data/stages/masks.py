@@ -59,7 +59,7 @@ def make_mask_backend(recipe: Recipe, episode: str):
 
 class MasksStage(Stage):
     name = "masks"
-    version = 4
+    version = 5
     depends_on = ("ingest", "hands")
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
