@@ -156,6 +156,10 @@ JPEG_START, JPEG_END = b"\xff\xd8", b"\xff\xd9"
 PNG_SIGNATURE, PNG_END = b"\x89PNG\r\n\x1a\n", b"IEND\xaeB`\x82"
 
 
+#: Signature (8 bytes) + IHDR chunk (25 bytes): the least a PNG holds before its pixels.
+PNG_HEADER_BYTES = 33
+
+
 def _read_image(path: Path, kind: str, frame: int | None) -> np.ndarray:
     """Decode an image file completely, refusing a truncated or corrupt one.
 
@@ -174,7 +178,8 @@ def _read_image(path: Path, kind: str, frame: int | None) -> np.ndarray:
     is_jpeg = data.startswith(JPEG_START)
     if is_jpeg and not data.rstrip(b"\x00").endswith(JPEG_END):
         raise CaptureError(f"{kind} JPEG is truncated (no end-of-image marker; {len(data)} bytes)", path=path, frame=frame)
-    if data.startswith(PNG_SIGNATURE) and not data.endswith(PNG_END):
+    # A PNG too short to hold its header chunk is not an image at all: say so as the header check does.
+    if data.startswith(PNG_SIGNATURE) and len(data) > PNG_HEADER_BYTES and not data.endswith(PNG_END):
         raise CaptureError(f"{kind} PNG is truncated (no IEND chunk; {len(data)} bytes)", path=path, frame=frame)
     buffer = np.frombuffer(data, dtype=np.uint8)
     if is_jpeg:
