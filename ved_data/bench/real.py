@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from ved_data import artifacts
-from ved_data.bench.synthetic import run_stages
+from ved_data.bench.synthetic import percentile_figures, run_stages
 from ved_data.perception.landmarks import FrameFlag
 from ved_data.perception.real_labels import LabelledSequence, load_labelled_sequences
 from ved_data.workspace import read_manifest
@@ -57,13 +57,9 @@ def _stage_folder(report, episode: str, stage: str) -> Path:
     raise RuntimeError(f"bench real: {episode} has no {stage} artifact in the run report")
 
 
-def _fractions(values: list[float], prefix: str, low_percentile: float, high_percentile: float) -> dict[str, float]:
-    array = np.asarray(values, dtype=np.float64)
-    if array.size == 0:
-        return {f"{prefix}_median": float("nan")}
-    return {f"{prefix}_median": float(np.median(array)),
-            f"{prefix}_p{int(low_percentile)}": float(np.percentile(array, low_percentile)),
-            f"{prefix}_p{int(high_percentile)}": float(np.percentile(array, high_percentile))}
+def _spread(prefix: str, values: list[float]) -> dict[str, float]:
+    """Median, p10 and p90 of per-frame shares (p10 is the bad end of coverage, p90 of object loss)."""
+    return {**percentile_figures(prefix, values, 10), **percentile_figures(prefix, values, 90)}
 
 
 def score_sequence(sequence: LabelledSequence, masks: np.ndarray) -> tuple[list[float], list[float]]:
@@ -100,8 +96,8 @@ def bench_real(labels_root: Path = DEFAULT_LABELS, data_root: Path | None = None
             coverage, object_masked = score_sequence(sequence, masks)
             all_coverage += coverage
             all_object += object_masked
-            figures.update({f"{sequence.name}_{k}": v for k, v in _fractions(coverage, "arm_coverage", 10, 90).items()})
-            figures.update({f"{sequence.name}_{k}": v for k, v in _fractions(object_masked, "object_masked", 10, 90).items()})
+            figures.update({f"{sequence.name}_{k}": v for k, v in _spread("arm_coverage", coverage).items()})
+            figures.update({f"{sequence.name}_{k}": v for k, v in _spread("object_masked", object_masked).items()})
             hands = artifacts.load_table(hands_dir / artifacts.LANDMARKS_TABLE)
             flags = np.asarray(hands["flag"], dtype=np.int64)
             for flag in FrameFlag:
@@ -114,8 +110,8 @@ def bench_real(labels_root: Path = DEFAULT_LABELS, data_root: Path | None = None
             total_frames += len(sequence.frames)
             manifest = read_manifest(masks_dir) or {}
             figures[f"{sequence.name}_masks_ms_per_frame"] = 1000.0 * float(manifest.get("seconds", 0.0)) / len(sequence.frames)
-    figures.update(_fractions(all_coverage, "arm_coverage", 10, 90))
-    figures.update(_fractions(all_object, "object_masked", 10, 90))
+    figures.update(_spread("arm_coverage", all_coverage))
+    figures.update(_spread("object_masked", all_object))
     figures.update({f"flag_{name}_fraction": count / max(1, total_frames) for name, count in sorted(flag_counts.items())})
     figures.update({"labelled_frames": total_frames, "frames_with_arm": len(all_coverage),
                     "frames_holding_object": len(all_object), "datasets": [s.name for s in sequences]})

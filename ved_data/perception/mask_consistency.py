@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ved_data.errors import VedError
+from ved_data.perception.mask_codec import PackedMaskStore
 
 
 @dataclass(frozen=True)
@@ -69,13 +70,13 @@ def check_mask_consistency(masks: np.ndarray, measured: np.ndarray,
         config: thresholds.
     """
     config = config or ConsistencyConfig()
-    if not hasattr(masks, "area"):
-        masks = np.asarray(masks)
+    packed = isinstance(masks, PackedMaskStore)
+    masks = masks if packed else np.asarray(masks)
     measured = np.asarray(measured, dtype=bool)
     if masks.ndim != 3 or measured.shape != (masks.shape[0],):
         raise VedError(f"check_mask_consistency: masks (T, H, W) and measured (T,), got {masks.shape}, {measured.shape}")
     t = masks.shape[0]
-    areas = (masks.areas() if hasattr(masks, "areas") else masks.reshape(t, -1).sum(axis=1)).astype(np.float64)
+    areas = (masks.areas() if packed else masks.reshape(t, -1).sum(axis=1)).astype(np.float64)
     trusted = measured.copy()
     area_change = np.full(t, np.nan)
     overlap = np.full(t, np.nan)

@@ -53,7 +53,7 @@ from ved_data.perception.arm_tracing import ArmTraceConfig, trace_arm
 from ved_data.perception.depth_holes import bridge_depth_holes
 from ved_data.perception.landmarks import NUM_LANDMARKS
 from ved_data.perception.mask_codec import decode_masks, encode_masks  # noqa: F401 (re-exported)
-from ved_data.perception.lifting import HAND_JOINT_RADIUS_M, check_intrinsics, sample_landmark_depth
+from ved_data.perception.lifting import HAND_JOINT_RADIUS_M, backproject, check_intrinsics, sample_landmark_depth
 from ved_data.perception.skin_model import fit_skin_model, skin_compatible, to_ycrcb
 
 logger = logging.getLogger(__name__)
@@ -206,29 +206,6 @@ def skeleton_segments(landmarks_cam: np.ndarray, finger_bound_m: float, palm_bou
             np.asarray(radii, dtype=float), np.asarray(fingers, dtype=bool))
 
 
-def points_near_segments(points: np.ndarray, starts: np.ndarray, ends: np.ndarray,
-                         bounds: np.ndarray) -> np.ndarray:
-    """``(N,)`` bool: point within ``bounds[b]`` of segment ``b`` for some ``b``.
-
-    Args:
-        points: ``(N, 3)``; starts, ends: ``(B, 3)``; bounds: ``(B,)``.
-    """
-    if points.ndim != 2 or points.shape[1] != 3 or starts.shape != ends.shape or starts.shape[0] != bounds.shape[0]:
-        raise VedError(f"points_near_segments: bad shapes {points.shape}, {starts.shape}, {ends.shape}, {bounds.shape}")
-    near = np.zeros(points.shape[0], dtype=bool)
-    if starts.shape[0] == 0 or points.shape[0] == 0:
-        return near
-    axis = ends - starts                                                  # (B, 3)
-    length_sq = np.maximum(np.sum(axis ** 2, axis=1), 1e-12)
-    for chunk in range(0, points.shape[0], 65536):                        # bounded memory
-        p = points[chunk:chunk + 65536]
-        rel = p[:, None, :] - starts[None]                                # (n, B, 3)
-        s = np.clip(np.einsum("nbk,bk->nb", rel, axis) / length_sq, 0.0, 1.0)
-        dist_sq = np.sum((rel - s[..., None] * axis[None]) ** 2, axis=-1)
-        near[chunk:chunk + 65536] = np.any(dist_sq <= bounds[None] ** 2, axis=1)
-    return near
-
-
 def forearm_axis(landmarks_cam: np.ndarray) -> np.ndarray | None:
     """``(3,)`` unit vector wrist - middle MCP (pointing up the forearm), or None if unknown."""
     wrist, mcp = landmarks_cam[WRIST], landmarks_cam[MIDDLE_MCP]
@@ -237,11 +214,6 @@ def forearm_axis(landmarks_cam: np.ndarray) -> np.ndarray | None:
     direction = wrist - mcp
     norm = np.linalg.norm(direction)
     return direction / norm if norm > 1e-6 else None
-
-
-def _deproject(rows: np.ndarray, cols: np.ndarray, z: np.ndarray, K: np.ndarray) -> np.ndarray:
-    fx, fy, cx, cy = K
-    return np.stack([(cols - cx) / fx * z, (rows - cy) / fy * z, z], axis=1)
 
 
 def _skeleton_distances(points: np.ndarray, starts: np.ndarray, ends: np.ndarray, reach: float
@@ -296,14 +268,12 @@ def skeleton_on_measured_surface(depth: np.ndarray, landmarks_px: np.ndarray, la
     usable = np.isfinite(z) & np.all(np.isfinite(joints), axis=1) & np.all(np.isfinite(landmarks_px), axis=1)
     usable &= (z >= joints[:, 2] - config.skeleton_front_m) & (z <= joints[:, 2] + config.skeleton_back_m)
     if usable.any():
-        rows = np.asarray(landmarks_px)[usable, 1]
-        cols = np.asarray(landmarks_px)[usable, 0]
-        joints[usable] = _deproject(rows, cols, z[usable], K)
+        joints[usable] = backproject(np.asarray(landmarks_px)[usable], z[usable], K)
     return joints
 
 
 def _wrist_surface_point(depth: np.ndarray, reachable: np.ndarray, landmarks_px: np.ndarray,
-                         landmarks_cam: np.ndarray, K: np.ndarray, config: MaskConfig) -> np.ndarray:
+                         landmarks_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
     """Where the arm starts: the measured surface at the wrist's pixel.
 
     The lifted wrist is a joint centre placed by the hand fit, and on real stereo depth it was
@@ -319,8 +289,7 @@ def _wrist_surface_point(depth: np.ndarray, reachable: np.ndarray, landmarks_px:
     window = depth[y0:y1, x0:x1][reachable[y0:y1, x0:x1]]
     if window.size == 0:
         return landmarks_cam[WRIST]
-    z = float(np.median(window))
-    return _deproject(np.array([y], dtype=float), np.array([x], dtype=float), np.array([z]), K)[0]
+    return backproject(np.array([[x, y]]), np.array([np.median(window)]), K)[0]
 
 
 def grasp_point(landmarks_cam: np.ndarray) -> np.ndarray | None:
@@ -470,8 +439,9 @@ def _embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_ca
         return np.zeros(depth.shape, dtype=bool), MaskInfo("empty", 0, 0, 0, None)
 
     raw_valid = (depth > config.min_depth_m) & (depth < config.max_depth_m)
-    landmarks_cam = skeleton_on_measured_surface(np.where(raw_valid, depth, 0.0), landmarks_px, landmarks_cam, k, config)
-    filled, _ = bridge_depth_holes(np.where(raw_valid, depth, 0.0), config.hole_bridge_px, config.min_depth_m)
+    measured = np.where(raw_valid, depth, np.float32(0.0))
+    landmarks_cam = skeleton_on_measured_surface(measured, landmarks_px, landmarks_cam, k, config)
+    filled, _ = bridge_depth_holes(measured, config.hole_bridge_px, config.min_depth_m)
     valid = filled > config.min_depth_m
     seeds = _seed_pixels(filled, valid, landmarks_px, landmarks_cam, config)
     axis = forearm_axis(landmarks_cam)
@@ -483,7 +453,7 @@ def _embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_ca
     # Everything depth-connected to the hand; only those pixels can be hand or arm.
     reachable = _flood(filled, valid, seeds, config.depth_step_m)
     rows, cols = np.nonzero(reachable)
-    points = _deproject(rows, cols, filled[rows, cols].astype(np.float64), k)
+    points = backproject(np.stack([cols, rows], axis=1), filled[rows, cols], k)
     starts, ends, bounds, radii, finger_bones = skeleton_segments(landmarks_cam, config.finger_bound_m,
                                                                   config.palm_bound_m)
     in_box, distances = _skeleton_distances(points, starts, ends, float(bounds.max()) if bounds.size else 0.0)
@@ -511,20 +481,19 @@ def _embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_ca
     if config.trace_arm and axis is not None:
         # Near the fingers only the hand rule decides (an object there is not arm); a sleeve at the
         # wrist is arm even though it is not skin.
-        wrist = _wrist_surface_point(filled, reachable, landmarks_px, landmarks_cam, k, config)
+        wrist = _wrist_surface_point(filled, reachable, landmarks_px, landmarks_cam, k)
         traced, core = trace_arm(points, wrist, axis, config.arm)
-        arm = traced & ~grasp_zone & ~near_fingers
+        tube = traced & ~grasp_zone & ~near_fingers
+        arm = tube.copy()
         if ycrcb is not None:
             # The arm may wear a sleeve: its colour is sampled on the tube's core, and a tube pixel
             # must fit the skin or that sample (the table beside a resting arm fits neither).
-            arm_model = fit_skin_model(ycrcb[rows[core & arm], cols[core & arm]])
-            candidates = np.flatnonzero(arm)
-            arm_colour = ycrcb[rows[candidates], cols[candidates]]
-            fits = np.zeros(candidates.size, dtype=bool) if skin_model or arm_model else np.ones(candidates.size, dtype=bool)
-            for model in (skin_model, arm_model):
-                if model is not None:
-                    fits |= skin_compatible(arm_colour, model, config.skin_max_distance)
-            arm[candidates[~fits]] = False
+            models = [m for m in (skin_model, fit_skin_model(ycrcb[rows[core & tube], cols[core & tube]])) if m]
+            if models:
+                candidates = np.flatnonzero(tube)
+                colour = ycrcb[rows[candidates], cols[candidates]]
+                fits = np.logical_or.reduce([skin_compatible(colour, m, config.skin_max_distance) for m in models])
+                arm[candidates[~fits]] = False
     hand_allowed = np.zeros(depth.shape, dtype=bool)
     hand_allowed[rows[hand], cols[hand]] = True
     region_seeds = _seed_pixels(filled, hand_allowed, landmarks_px, landmarks_cam, config)
@@ -538,25 +507,25 @@ def _embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_ca
     arm_map[rows[arm], cols[arm]] = True
     if arm_map.any():
         # Shadowed or specular patches inside the arm fail the colour test; close them within the tube.
-        tube = np.zeros(depth.shape, dtype=bool)
-        tube[rows[traced & ~grasp_zone & ~near_fingers], cols[traced & ~grasp_zone & ~near_fingers]] = True
-        arm_map |= _close(arm_map, ARM_CLOSING_PX) & tube
+        tube_map = np.zeros(depth.shape, dtype=bool)
+        tube_map[rows[tube], cols[tube]] = True
+        arm_map |= _close(arm_map, ARM_CLOSING_PX) & tube_map
     region |= arm_map
     if config.silhouette_band_px > 0:
-        unreliable = ~raw_valid | _mixed_depth_pixels(np.where(raw_valid, depth, 0.0).astype(np.float32),
-                                                      config.depth_step_m)
+        unreliable = ~raw_valid | _mixed_depth_pixels(measured, config.depth_step_m)
         band_kernel = 2 * config.silhouette_band_px + 1
         if arm_map.any():
             region |= _dilate(arm_map, band_kernel) & ~region & unreliable
         # Unmeasured pixels inside or beside the hand (a stereo camera loses smooth skin) belong to
         # it when they look like it; an unmeasured patch of the held object does not.
-        near = (_fill_holes(region) | _dilate(region, band_kernel)) & ~region & unreliable
-        if skin_model is not None and near.any():
+        holes = _fill_holes(region)
+        if skin_model is None:
+            near = holes & ~region & unreliable
+        else:
+            near = (holes | _dilate(region, band_kernel)) & ~region & unreliable
             near_rows, near_cols = np.nonzero(near)
             skin_like = skin_compatible(ycrcb[near_rows, near_cols], skin_model, config.skin_max_distance)
             near[near_rows[~skin_like], near_cols[~skin_like]] = False
-        elif skin_model is None:
-            near &= _fill_holes(region)
         region |= near
     mask = _dilate(region, config.dilation_px)
     if skin_model is not None:
@@ -578,7 +547,8 @@ def _object_pixels_in_margin(margin: np.ndarray, depth: np.ndarray, ycrcb: np.nd
     if rows.size == 0:
         return out
     z = depth[rows, cols].astype(np.float64)
-    zone = (z > config.min_depth_m) & _in_grasp_zone(_deproject(rows, cols, z, K), landmarks_cam, config.grasp_zone_m)
+    zone = (z > config.min_depth_m) & _in_grasp_zone(backproject(np.stack([cols, rows], axis=1), z, K),
+                                                      landmarks_cam, config.grasp_zone_m)
     zone &= ~skin_compatible(ycrcb[rows, cols], skin_model, config.skin_max_distance)
     out[rows[zone], cols[zone]] = True
     return out
