@@ -6,9 +6,10 @@ to land in slot k/6): measured on the example, 37 s of a 63 s export and a 31 MB
 What a point-cloud policy needs to normalise is per channel (x, y, z, r, g, b) over real points.
 
 So while ved-data saves an episode, lerobot's `compute_episode_stats` is wrapped: every other
-feature gets lerobot's own statistics unchanged; `point_cloud` gets lerobot's `get_feature_stats`
-over the (M, 6) valid points (padding excluded), shape (6,); `point_cloud_label` over all labels,
-shape (1,). The shapes are the same in every episode, so lerobot's aggregation, episode deletion,
+feature gets lerobot's own statistics unchanged; `point_cloud` gets lerobot's running statistics
+(`get_feature_stats` is one update of them) over the (M, 6) valid points (padding excluded), shape
+(6,); `point_cloud_label` over all labels, shape (1,). The export feeds them chunk by chunk
+(`CloudStats`, from `ved_data.export.episode_writer`), so an episode's clouds need not fit in memory. The shapes are the same in every episode, so lerobot's aggregation, episode deletion,
 split and merge work on them (tested in tests/test_export.py).
 """
 
@@ -25,19 +26,57 @@ CLOUD_KEY = "point_cloud"
 LABEL_KEY = "point_cloud_label"
 
 
+class CloudStats:
+    """Per-channel stats of clouds fed in chunks of frames, with lerobot's running statistics.
+
+    lerobot's `get_feature_stats` is one `RunningQuantileStats.update` over the whole array; here
+    each chunk is one update, so one chunk gives exactly lerobot's figures and several give
+    lerobot's own streaming estimate (exact min/max/mean/std, histogram quantiles), as its
+    streaming video encoder computes them for images. Memory holds one chunk, not the episode.
+    """
+
+    def __init__(self) -> None:
+        from lerobot.datasets.compute_stats import RunningQuantileStats
+
+        self._points, self._labels = RunningQuantileStats(), RunningQuantileStats()
+        self._few_points = np.zeros((0, POINT_CHANNELS), dtype=np.float32)  # kept while fewer than two
+        self._few_labels = np.zeros((0, 1), dtype=np.float32)
+
+    def update(self, points_flat: np.ndarray, labels: np.ndarray) -> None:
+        """Add (T, N*6) clouds and their (T, N) labels."""
+        points = np.asarray(points_flat, dtype=np.float32).reshape(-1, POINT_CHANNELS)
+        flat_labels = np.asarray(labels).reshape(-1)
+        valid = points[flat_labels != LABEL_PADDING]
+        if len(valid):
+            self._points.update(valid)
+            if self._points._count < 2:
+                self._few_points = np.concatenate([self._few_points, valid])
+        if len(flat_labels):
+            self._labels.update(flat_labels.astype(np.float32)[:, None])
+            if self._labels._count < 2:
+                self._few_labels = np.concatenate([self._few_labels, flat_labels.astype(np.float32)[:, None]])
+
+    @staticmethod
+    def _statistics(running, fallback: np.ndarray) -> dict[str, np.ndarray]:
+        from lerobot.datasets.compute_stats import get_feature_stats
+
+        if running._count < 2:  # lerobot's basic stats for fewer than two samples
+            return get_feature_stats(fallback, axis=0, keepdims=False)
+        stats = running.get_statistics()
+        stats["count"] = np.array([running._count])
+        return stats
+
+    def result(self) -> dict[str, dict[str, np.ndarray]]:
+        points = self._few_points if len(self._few_points) else np.zeros((1, POINT_CHANNELS), dtype=np.float32)
+        labels = self._few_labels if len(self._few_labels) else np.zeros((1, 1), dtype=np.float32)
+        return {CLOUD_KEY: self._statistics(self._points, points), LABEL_KEY: self._statistics(self._labels, labels)}
+
+
 def cloud_feature_stats(points_flat: np.ndarray, labels: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
     """Per-channel stats of (T, N*6) clouds over their non-padding points, and of their (T, N) labels."""
-    from lerobot.datasets.compute_stats import get_feature_stats
-
-    points = np.asarray(points_flat, dtype=np.float32).reshape(-1, POINT_CHANNELS)
-    flat_labels = np.asarray(labels).reshape(-1)
-    valid = points[flat_labels != LABEL_PADDING]
-    if len(valid) == 0:
-        valid = np.zeros((1, POINT_CHANNELS), dtype=np.float32)
-    return {
-        CLOUD_KEY: get_feature_stats(valid, axis=0, keepdims=False),
-        LABEL_KEY: get_feature_stats(flat_labels.astype(np.float32)[:, None], axis=0, keepdims=False),
-    }
+    stats = CloudStats()
+    stats.update(points_flat, labels)
+    return stats.result()
 
 
 @contextmanager

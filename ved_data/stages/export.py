@@ -1,7 +1,8 @@
 """export: write the canonicalized episodes as one LeRobot v3 dataset.
 
 Built with lerobot's own writer (`LeRobotDataset.create` / `add_frame` / `save_episode` /
-`finalize`), so whatever lerobot reads, trains on, edits or pushes works on it unchanged. The
+`finalize`), so whatever lerobot reads, trains on, edits or pushes works on it unchanged; the
+writer is lerobot's with bounded memory and no PNG round trip (`ved_data.export.episode_writer`). The
 dataset lives inside the stage's artifact folder (`dataset/`); `--output` publishes a copy.
 ved-data's provenance (version, recipe hash, variant, CER design, intrinsics, crop, counts) goes
 to `meta/ved_data.json` beside lerobot's own metadata.
@@ -12,14 +13,15 @@ from __future__ import annotations
 import json
 import logging
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from ved_data import __version__, artifacts
 from ved_data.capture import CaptureMeta, read_color
 from ved_data.errors import StageError
-from ved_data.export.cloud_stats import per_channel_cloud_stats
+from ved_data.export.episode_writer import create_bounded_dataset
+from ved_data.export.prefetch import prefetched
 from ved_data.native_output import captured_native_output
 from ved_data.export.lerobot_features import ACTION_NAMES, dataset_features, pack_cloud
 from ved_data.recipe import Recipe
@@ -37,9 +39,23 @@ def default_repo_id(recipe: Recipe, options: RunOptions) -> str:
     return options.repo_id or f"ved-data/{recipe.task.name}_{options.variant.replace('+', '_')}_{design}"
 
 
+# The RGB videos' encoder, in lerobot's encoder settings. H.264 (libx264, "veryfast") instead of
+# lerobot's default SVT-AV1: it encodes in about half the time and lerobot's loader decodes a random
+# frame faster, at about the same size per frame and ~1 dB lower PSNR (docs/throughput.md). A
+# keyframe every 2 frames, as lerobot's default, keeps random access cheap for training.
+VIDEO_ENCODER: dict[str, Any] = {"vcodec": "h264", "pix_fmt": "yuv420p", "g": 2, "crf": 23, "preset": "veryfast"}
+
+
+def rgb_encoder():
+    """lerobot's encoder config for `VIDEO_ENCODER` (lerobot records it in the dataset's info.json)."""
+    from lerobot.configs import RGBEncoderConfig
+
+    return RGBEncoderConfig(**VIDEO_ENCODER)
+
+
 class ExportStage(Stage):
     name = "export"
-    version = 2
+    version = 3  # 3: H.264 video, streamed to the encoder (no PNG), data written in row groups
     per_episode = False
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
@@ -52,11 +68,10 @@ class ExportStage(Stage):
             "keep_original_views": options.keep_original_views,
             "repo_id": default_repo_id(recipe, options),
             "recipe": recipe.digest(),
+            "video_encoder": VIDEO_ENCODER,
         }
 
     def run(self, ctx: StageContext) -> None:
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
         recipe, options = ctx.recipe, ctx.options
         episodes = sorted({key.split("/")[0] for key in ctx.inputs})
         metas = {ep: CaptureMeta.model_validate_json((ctx.inputs[f"{ep}/ingest"] / artifacts.CAPTURE_COPY).read_text()) for ep in episodes}
@@ -75,14 +90,13 @@ class ExportStage(Stage):
         )
         root = ctx.output / DATASET_DIR
         repo_id = default_repo_id(recipe, options)
-        dataset = LeRobotDataset.create(repo_id=repo_id, fps=int(round(fps)), features=features, root=root, use_videos=True)
-        image_key = f"observation.images.{recipe.export.camera_key}"
+        dataset = create_bounded_dataset(repo_id, int(round(fps)), features, root, rgb_encoder=rgb_encoder())
         total_frames = 0
         frames_subsampled = 0
         per_episode: dict[str, int] = {}
         global_index = 0
         lerobot_episodes = 0
-        with per_channel_cloud_stats(), captured_native_output("lerobot export"):
+        with captured_native_output("lerobot export"):
             try:
                 for episode in episodes:
                     frames = artifacts.load_table(ctx.inputs[f"{episode}/ingest"] / artifacts.FRAMES_TABLE)
@@ -94,16 +108,15 @@ class ExportStage(Stage):
                         raise StageError(f"{episode}: {len(kept)} kept frames but {len(clouds)} clouds")
                     cloud_of_row = {int(row): i for i, row in enumerate(kept)}
                     segments = [np.flatnonzero(actions["segment"] == s) for s in np.unique(actions["segment"][kept])]
+                    images_of = frame_images(views, frames, cloud_of_row, recipe.export.camera_key, options)
                     for rows in segments:  # a long tracking gap splits an episode (recipe filter.long_gap = "split")
-                        for frame_row in rows:
-                            cloud_index = cloud_of_row[int(frame_row)]
-                            frame_number = int(frames["frame_index"][frame_row])
-                            points, labels = clouds[cloud_index]
+                        for frame_row, images in zip(rows, prefetched(images_of, rows)):
+                            points, labels = clouds[cloud_of_row[int(frame_row)]]
                             flat, packed_labels, subsampled = pack_cloud(points, labels, recipe.export.num_points, seed=global_index)
                             frames_subsampled += int(subsampled)
                             state = actions["state"][frame_row].astype(np.float32)
                             frame: dict[str, Any] = {
-                                image_key: views[cloud_index],
+                                **images,
                                 "action": actions["action_cam"][frame_row].astype(np.float32),
                                 "point_cloud": flat,
                                 "point_cloud_label": packed_labels,
@@ -115,12 +128,6 @@ class ExportStage(Stage):
                             }
                             if with_state:
                                 frame["observation.state"] = state
-                            if options.with_depth:
-                                frame[f"{image_key}_depth"] = views.depth_mm(cloud_index)[:, :, None]
-                            if options.keep_original_views:
-                                frame[f"original.images.{recipe.export.camera_key}"] = read_color(
-                                    Path(frames["color_path"][frame_row]), frame_number
-                                )
                             dataset.add_frame(frame)
                             global_index += 1
                         dataset.save_episode()
@@ -160,6 +167,26 @@ class ExportStage(Stage):
         }
         (root / PROVENANCE_FILE).write_text(json.dumps(provenance, indent=2))
         (ctx.output / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
+
+
+def frame_images(views: artifacts.ViewSequence, frames: dict, cloud_of_row: dict[int, int], camera_key: str,
+                 options: RunOptions) -> Callable[[int], dict[str, np.ndarray]]:
+    """`images_of(frame_row)`: that frame's image features. Decoding is most of their cost, so the
+    export computes them a few frames ahead on a thread (`prefetched`)."""
+    image_key = f"observation.images.{camera_key}"
+
+    def images_of(frame_row: int) -> dict[str, np.ndarray]:
+        cloud_index = cloud_of_row[int(frame_row)]
+        images = {image_key: views[cloud_index]}
+        if options.with_depth:
+            images[f"{image_key}_depth"] = views.depth_mm(cloud_index)[:, :, None]
+        if options.keep_original_views:
+            images[f"original.images.{camera_key}"] = read_color(
+                Path(frames["color_path"][frame_row]), int(frames["frame_index"][frame_row])
+            )
+        return images
+
+    return images_of
 
 
 def sort_stats_keys(root: Path) -> None:
