@@ -2,7 +2,7 @@
 
 Tables are Parquet (pyarrow); fixed-width vectors are stored as fixed-size-list columns so that
 one row is one frame. Masks are a compact binary stream of packed bits; clouds and canonical views are folders of raw
-arrays written one frame at a time and read back memory-mapped, so no stage holds a whole
+arrays written one frame at a time and read back a frame at a time, so no stage holds a whole
 episode's frames at once.
 `schemas/artifacts.md` documents every file.
 """
@@ -141,23 +141,44 @@ def write_clouds(path: Path, frame_index: np.ndarray, clouds: list[np.ndarray], 
             writer.add(int(index), cloud, label)
 
 
-def _raw_array(path: Path, dtype: str, rows: int, shape: tuple[int, ...] = ()) -> np.ndarray:
-    if rows == 0:
-        return np.zeros((0, *shape), dtype=dtype)
-    return np.memmap(path, dtype=dtype, mode="r", shape=(rows, *shape))
+class RawRows:
+    """Rows of a raw file, `[a:b]` read on demand with plain file reads into a fresh array.
+
+    Not a memory map: the pages of a mapped file count in the process's resident memory once read
+    and stay there while it is mapped, so reading an episode's clouds through a map made the export's
+    RSS grow by the size of the episode's clouds.
+    """
+
+    def __init__(self, path: Path, dtype: str, rows: int, shape: tuple[int, ...] = ()):
+        self.path, self.dtype, self.rows, self.shape = Path(path), np.dtype(dtype), int(rows), tuple(shape)
+        self.row_items = int(np.prod(self.shape, dtype=np.int64))
+
+    def __len__(self) -> int:
+        return self.rows
+
+    def __getitem__(self, rows: slice) -> np.ndarray:
+        start, stop, step = rows.indices(self.rows)
+        if step != 1:
+            raise IndexError("RawRows reads contiguous rows only")
+        count = max(stop - start, 0)
+        if count == 0:
+            return np.zeros((0, *self.shape), dtype=self.dtype)
+        data = np.fromfile(self.path, dtype=self.dtype, count=count * self.row_items,
+                           offset=start * self.row_items * self.dtype.itemsize)
+        return data.reshape(count, *self.shape)
 
 
 class CloudSequence:
     """Read-side view of a clouds folder: `len()`, and `[t]` → (points (N,6), labels (N,)), read
-    from memory-mapped files (only the frames asked for are paged in)."""
+    from the raw files on demand (only the frames asked for, `RawRows`)."""
 
     def __init__(self, path: Path):
         with np.load(Path(path) / "index.npz") as data:
             self.frame_index = data["frame_index"]
             self.offsets = data["offsets"]
         total = int(self.offsets[-1])
-        self.points = _raw_array(Path(path) / "points.f32", "<f4", total, (6,))
-        self.labels = _raw_array(Path(path) / "labels.u8", "u1", total)
+        self.points = RawRows(Path(path) / "points.f32", "<f4", total, (6,))
+        self.labels = RawRows(Path(path) / "labels.u8", "u1", total)
 
     def __len__(self) -> int:
         return len(self.frame_index)
@@ -271,11 +292,11 @@ class ViewSequence:
         self.color_paths, self.depth_paths = index["color_path"], index["depth_path"]
         self.depth_scale = float(index["depth_scale"])
         self._color = (index["color_boxes"], index["color_offsets"],
-                       _raw_array(self.folder / "patches.u8", "u1", int(index["color_offsets"][-1])))
+                       RawRows(self.folder / "patches.u8", "u1", int(index["color_offsets"][-1])))
         self.has_depth = "depth_boxes" in index
         if self.has_depth:
             self._depth = (index["depth_boxes"], index["depth_offsets"],
-                           _raw_array(self.folder / "depth_patches.u16", "<u2", int(index["depth_offsets"][-1])))
+                           RawRows(self.folder / "depth_patches.u16", "<u2", int(index["depth_offsets"][-1])))
 
     def __len__(self) -> int:
         return len(self.frame_index)

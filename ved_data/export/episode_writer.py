@@ -10,15 +10,15 @@ and decoding and in `datasets`' per-element conversion. `BoundedEpisodeWriter` i
 result unchanged) with these changes:
 
 - the large columns (`SPILLED_KEYS`) go to a raw file per episode as each frame is added; the
-  episode buffer keeps only their row numbers, and the data parquet is written from the
-  memory-mapped file in row groups of `rows_per_group` frames;
+  episode buffer keeps only their row numbers, and the data parquet is written from that file
+  in row groups of `rows_per_group` frames, read one group at a time;
 - Arrow columns are built straight from the numpy arrays (zero copy); `datasets` builds the
   same table (same schema and metadata) element by element;
 - video frames go to lerobot's own streaming encoder (one PyAV thread per camera, lerobot's
   codec options and running statistics), which waits when its queue is full instead of dropping the
   frame (`BlockingVideoEncoder`);
 - the clouds' statistics are lerobot's running statistics over the valid points, per channel
-  (`ved_data.export.cloud_stats`), fed chunk by chunk from the memory-mapped file.
+  (`ved_data.export.cloud_stats`), fed chunk by chunk from the spilled file.
 
 It relies on lerobot's writer internals (pinned in uv.lock); tests/test_export.py reads the result
 back with lerobot, trains on it and runs lerobot's dataset edits, so a change there fails loudly.
@@ -35,6 +35,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from ved_data.artifacts import RawRows
 from ved_data.export.cloud_stats import CLOUD_KEY, LABEL_KEY, CloudStats
 
 SPILLED_KEYS = (CLOUD_KEY, LABEL_KEY)
@@ -85,14 +86,12 @@ class _Spill:
         self.rows += 1
         return self.rows - 1
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        """Every spilled column as a read-only memory map of (rows, *shape)."""
+    def arrays(self) -> dict[str, RawRows]:
+        """Every spilled column as (rows, *shape), read a slice at a time with plain file reads (a
+        memory map's pages would stay resident: RSS would grow with the episode again)."""
         for file in self.files.values():
             file.flush()
-        return {
-            key: np.memmap(self.folder / f"{key}.bin", dtype=dtype, mode="r", shape=(self.rows, *shape))
-            for key, (dtype, shape) in self.specs.items()
-        }
+        return {key: RawRows(self.folder / f"{key}.bin", dtype.str, self.rows, shape) for key, (dtype, shape) in self.specs.items()}
 
     def remove(self) -> None:
         for file in self.files.values():
@@ -169,7 +168,7 @@ def _bounded_writer_class():
             super().__init__(*args, **kwargs)
             self._rows_per_group = int(rows_per_group)
             self._spill: _Spill | None = None
-            self._spilled: dict[str, np.ndarray] | None = None
+            self._spilled: dict[str, RawRows] | None = None
 
         def add_frame(self, frame: dict) -> None:
             values = {key: frame[key] for key in SPILLED_KEYS}
