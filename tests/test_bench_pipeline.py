@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from conftest import write_raw_episode
-from ved_data.bench.pipeline import episode_cache_name, repeated_episode, stage_seconds
+from ved_data.bench.pipeline import episode_cache_name, memory_growth, repeated_episode, stage_seconds
 from ved_data.capture import discover_episodes, open_episode, validate_frames
 
 
@@ -32,3 +32,15 @@ def test_stage_seconds_sums_the_manifests(tmp_path: Path) -> None:
         folder.mkdir(parents=True)
         (folder / "manifest.json").write_text(json.dumps({"stage": "hands", "seconds": seconds}))
     assert stage_seconds(tmp_path) == {"hands": 3.5}
+
+
+def test_memory_growth_is_the_slope_between_the_shortest_and_longest_runs() -> None:
+    figures = {"640x480_x1_frames": 30, "640x480_x4_frames": 120, "640x480_x2_frames": 60,
+               "640x480_x1_peak_rss_ingest_mb": 300.0, "640x480_x4_peak_rss_ingest_mb": 300.0, "640x480_x2_peak_rss_ingest_mb": 900.0,
+               "640x480_x1_peak_rss_canonicalize_mb": 1000.0, "640x480_x4_peak_rss_canonicalize_mb": 1090.0,
+               "640x480_x2_peak_rss_canonicalize_mb": 1.0}
+    growth = memory_growth(figures, "640x480", [1, 2, 4])
+    assert growth["640x480_ingest_rss_growth_mb_per_1000_frames"] == 0.0
+    assert growth["640x480_canonicalize_rss_growth_mb_per_1000_frames"] == 1000.0
+    assert growth["640x480_canonicalize_rss_extrapolated_mb_at_18000_frames"] == 1090.0 + 17_880
+    assert memory_growth(figures, "640x480", [4]) == {}

@@ -192,6 +192,26 @@ def bench_memory(raw_root: Path, repeats: int, workdir: Path, width: int, height
     return figures
 
 
+TEN_MINUTES_AT_30_FPS = 18_000
+
+
+def memory_growth(figures: dict[str, Any], resolution: str, repeats: Sequence[int]) -> dict[str, Any]:
+    """Peak RSS growth per 1000 frames of each command, between the shortest and the longest of the
+    repeated episodes, and the peak RSS that growth extrapolates to for a ten-minute 30 fps episode."""
+    if len(set(repeats)) < 2:
+        return {}
+    short, long = min(repeats), max(repeats)
+    out: dict[str, Any] = {}
+    for command in ("ingest", "canonicalize"):
+        frames = [figures[f"{resolution}_x{r}_frames"] for r in (short, long)]
+        rss = [figures[f"{resolution}_x{r}_peak_rss_{command}_mb"] for r in (short, long)]
+        per_frame = (rss[1] - rss[0]) / (frames[1] - frames[0])
+        out[f"{resolution}_{command}_rss_growth_mb_per_1000_frames"] = 1000 * per_frame
+        out[f"{resolution}_{command}_rss_extrapolated_mb_at_{TEN_MINUTES_AT_30_FPS}_frames"] = (
+            rss[1] + per_frame * (TEN_MINUTES_AT_30_FPS - frames[1]))
+    return out
+
+
 def bench_pipeline(
     seconds: float = BENCH_SECONDS,
     fps: float = BENCH_FPS,
@@ -221,6 +241,7 @@ def bench_pipeline(
             figures.update(bench_resolution(raw_root, tmp, width, height, n_frames))
             for repeats in memory_repeats:
                 figures.update(bench_memory(raw_root, repeats, tmp, width, height))
+            figures.update(memory_growth(figures, f"{width}x{height}", memory_repeats))
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
     ratios = [figures[f"{w}x{h}_ratio_vs_floor"] for w, h in resolutions]
