@@ -3,9 +3,9 @@
 lerobot's `DatasetWriter` (behind `LeRobotDataset.add_frame` / `save_episode`) is built for live
 recording: it keeps every frame's values in a Python list until `save_episode`, writes each video
 frame as a PNG to encode them afterwards, and converts the episode to Arrow through `datasets`
-(`Dataset.from_dict`). For a ved-data export that means a 16k-point cloud (393 kB) per frame held in
-memory — gigabytes for a ten-minute episode — and most of the stage's time spent in PNG encoding
-and decoding and in `datasets`' per-element conversion. `BoundedEpisodeWriter` is that same writer
+(`Dataset.from_dict`). For a ved-data export that means every frame's flattened cloud held in
+memory until the episode ends, and most of the stage's time spent in PNG encoding and decoding and
+in `datasets`' per-element conversion (profile in docs/throughput.md). `BoundedEpisodeWriter` is that same writer
 (same files, metadata, statistics code, chunking rules, so lerobot reads, edits and trains on the
 result unchanged) with these changes:
 
@@ -43,6 +43,8 @@ ROWS_PER_GROUP = 64  # frames per parquet row group: ~25 MB of 16k-point clouds 
 ENCODER_QUEUE_FRAMES = 8  # frames waiting for the video encoder (a 1280x720 frame is 2.8 MB)
 
 
+# The classes below subclass lerobot's, so they are built on first use: importing lerobot imports
+# torch, which every ved-data command would otherwise pay at start-up (the stages are imported then).
 def _lerobot_writer_classes():
     from lerobot.datasets.dataset_writer import DatasetWriter
     from lerobot.datasets.video_utils import StreamingVideoEncoder
