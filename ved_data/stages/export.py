@@ -40,7 +40,7 @@ def default_repo_id(recipe: Recipe, options: RunOptions) -> str:
 
 
 # The RGB videos' encoder, in lerobot's encoder settings. H.264 (libx264, "veryfast") instead of
-# lerobot's default SVT-AV1: it encodes several times faster and lerobot's default loader decodes a
+# lerobot's default SVT-AV1: it encodes two to three times faster and lerobot's default loader decodes a
 # random frame faster, at about the same size per frame and slightly lower PSNR (figures in
 # docs/throughput.md). A keyframe every 2 frames, as lerobot's default, keeps random access cheap.
 VIDEO_ENCODER: dict[str, Any] = {"vcodec": "h264", "pix_fmt": "yuv420p", "g": 2, "crf": 23, "preset": "veryfast"}
