@@ -101,3 +101,36 @@ def unpack_cloud(flat: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.n
     labels = np.asarray(labels).reshape(-1)
     valid = labels != LABEL_PADDING
     return points[valid], labels[valid]
+
+
+def observation_features(
+    flat_cloud: np.ndarray,
+    packed_labels: np.ndarray,
+    view: np.ndarray,
+    state: np.ndarray,
+    camera_key: str,
+    with_state: bool,
+    depth_view_mm: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
+    """The observation part of one frame, keyed as in `dataset_features`: what the export writes and
+    what the live canonicalizer (`ved_data.deploy`) hands a policy.
+
+    Args:
+        flat_cloud, packed_labels: `pack_cloud`'s output.
+        view: (H, W, 3) uint8 canonical RGB view.
+        state: (10,) float32 CER pose + width (`pose_to_action` layout).
+        depth_view_mm: (H, W) uint16 canonical depth view, when the dataset has one.
+    """
+    state = np.asarray(state, dtype=np.float32)
+    features: dict[str, np.ndarray] = {
+        f"observation.images.{camera_key}": view,
+        "point_cloud": flat_cloud,
+        "point_cloud_label": packed_labels,
+        "cer.pose": state[:9],
+        "cer.width": state[9:10],
+    }
+    if with_state:
+        features["observation.state"] = state
+    if depth_view_mm is not None:
+        features[f"observation.images.{camera_key}_depth"] = depth_view_mm[:, :, None]
+    return features

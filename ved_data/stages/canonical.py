@@ -11,24 +11,22 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from ved_data import artifacts
-from ved_data.canonical_view import canonical_depth, draw_points, episode_background, fill_embodiment, masked_median
+from ved_data.canonical_frame import VARIANTS, FrameSettings, canonicalize_frame
+from ved_data.canonical_view import episode_background, masked_median
 from ved_data.capture import CaptureMeta, read_color, read_depth_raw
-from ved_data.cer import CER_DESIGNS, GripperGeometry, cer_points
+from ved_data.cer import CER_DESIGNS, GripperGeometry
 from ved_data.errors import StageError
-from ved_data.export.lerobot_features import LABEL_CER, LABEL_SCENE
-from ved_data.geometry.pointcloud import canonical_scene_cloud
 from ved_data.geometry.voxel import WorkspaceBox
 from ved_data.recipe import Recipe
 from ved_data.stages.base import RunOptions, Stage, StageContext
 
 logger = logging.getLogger(__name__)
 
-VARIANTS = ("mask+cer", "mask", "cer", "vanilla")
 # Frames sampled (evenly over the kept, mask-trusted frames) for the per-pixel background median:
 # enough that a pixel the hand covers in a minority of frames is seen in some, few enough that the
 # median costs little next to the per-frame work.
@@ -63,6 +61,37 @@ def background_rows(kept: np.ndarray, trusted: np.ndarray) -> np.ndarray:
     return np.unique(candidates[picks])
 
 
+def episode_view_background(
+    masks_dir: Path,
+    frame_index: np.ndarray,
+    kept: np.ndarray,
+    load: Callable[[int], tuple[np.ndarray, np.ndarray]],
+    shape: tuple[int, int],
+    with_depth: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, dict[int, tuple[np.ndarray, np.ndarray]]]:
+    """The episode's background for the canonical view: colour, seen, depth (with `with_depth`), and
+    the decoded (colour, depth) of the sampled rows, which the frame loop reuses (decode once).
+
+    `load(row)` decodes one row's (colour, depth in metres)."""
+    trusted = trusted_mask_frames(masks_dir, frame_index)
+    sample = background_rows(kept, trusted)
+    wanted = set(sample.tolist())
+    sample_masks = {row: mask for row, mask in enumerate(artifacts.iter_masks(masks_dir / artifacts.MASKS_FILE)) if row in wanted}
+    decoded = {int(r): load(int(r)) for r in sample}
+    background_depth = None
+    if len(sample):
+        stacked_masks = np.stack([sample_masks[int(r)] for r in sample])
+        background, seen = episode_background(np.stack([c for c, _ in decoded.values()]), stacked_masks)
+        if with_depth:
+            background_depth, _ = masked_median(np.stack([d for _, d in decoded.values()]), stacked_masks)
+    else:  # no trusted mask anywhere: every embodiment pixel is inpainted
+        background = np.zeros((*shape, 3), dtype=np.uint8)
+        seen = np.zeros(shape, dtype=bool)
+        if with_depth:
+            background_depth = np.zeros(shape, dtype=np.float32)
+    return background, seen, background_depth, decoded
+
+
 class CanonicalStage(Stage):
     name = "canonical"
     # 3: background median over <= 15 mask-trusted frames (was 60, all frames trusted); clouds and
@@ -87,8 +116,6 @@ class CanonicalStage(Stage):
         design = options.cer_design or recipe.cer.design
         if design not in CER_DESIGNS:
             raise StageError(f"unknown CER design {design!r}; choose one of {', '.join(CER_DESIGNS)}")
-        remove_embodiment = options.variant in ("mask+cer", "mask")
-        add_cer = options.variant in ("mask+cer", "cer")
         meta = CaptureMeta.model_validate_json((ctx.inputs["ingest"] / artifacts.CAPTURE_COPY).read_text())
         intrinsics = meta.camera.intrinsics()
         frames = artifacts.load_table(ctx.inputs["ingest"] / artifacts.FRAMES_TABLE)
@@ -98,8 +125,9 @@ class CanonicalStage(Stage):
         if len(kept) == 0:
             raise StageError("no tracked frames to canonicalize (the hand was never found)")
         workspace = WorkspaceBox(tuple(recipe.workspace.min), tuple(recipe.workspace.max))
-        geometry = gripper_geometry(recipe)
-        voxel = recipe.cloud.voxel_size
+        settings = FrameSettings.for_variant(options.variant, workspace, recipe.cloud.voxel_size, design,
+                                             gripper_geometry(recipe), options.with_depth)
+        remove_embodiment = settings.remove_embodiment
         depth_scale = np.float32(meta.depth_scale)
 
         def load(row: int) -> tuple[np.ndarray, np.ndarray]:
@@ -111,22 +139,9 @@ class CanonicalStage(Stage):
         background = seen = background_depth = None
         decoded: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         if remove_embodiment:
-            trusted = trusted_mask_frames(ctx.inputs["masks"], frames["frame_index"])
-            sample = background_rows(kept, trusted)
-            wanted = set(sample.tolist())
-            sample_masks = {row: mask for row, mask in enumerate(artifacts.iter_masks(masks_path)) if row in wanted}
-            decoded = {int(r): load(int(r)) for r in sample}  # reused by the loop below: decode once
-            if len(sample):
-                stacked_masks = np.stack([sample_masks[int(r)] for r in sample])
-                background, seen = episode_background(np.stack([c for c, _ in decoded.values()]), stacked_masks)
-                if options.with_depth:
-                    background_depth, _ = masked_median(np.stack([d for _, d in decoded.values()]), stacked_masks)
-            else:  # no trusted mask anywhere: every embodiment pixel is inpainted
-                background = np.zeros((*intrinsics.shape, 3), dtype=np.uint8)
-                seen = np.zeros(intrinsics.shape, dtype=bool)
-                if options.with_depth:
-                    background_depth = np.zeros(intrinsics.shape, dtype=np.float32)
-            ctx.count("background_frames", len(sample))
+            background, seen, background_depth, decoded = episode_view_background(
+                ctx.inputs["masks"], frames["frame_index"], kept, load, intrinsics.shape, options.with_depth)
+            ctx.count("background_frames", len(decoded))
 
         kept_set = set(kept.tolist())
         written = 0
@@ -137,29 +152,19 @@ class CanonicalStage(Stage):
                 if row not in kept_set:
                     continue
                 color, depth = decoded.pop(row, None) or load(row)
-                mask = frame_mask if remove_embodiment else None
-                xyz, rgb = canonical_scene_cloud(color, depth, intrinsics, mask, workspace, voxel)
-                cloud = [np.concatenate([xyz, rgb], axis=1)]
-                label = [np.full(len(xyz), LABEL_SCENE, dtype=np.uint8)]
-                view = fill_embodiment(color, frame_mask, background, seen) if remove_embodiment else color
-                cer = None
-                if add_cer:
-                    pose = actions["pose"][row].astype(np.float64)
-                    width = float(actions["width"][row])
-                    cer = cer_points(pose, width, design=design, geometry=geometry, voxel_size=voxel)
-                    cloud.append(np.concatenate([cer, np.zeros_like(cer)], axis=1).astype(np.float32))
-                    label.append(np.full(len(cer), LABEL_CER, dtype=np.uint8))
-                    occluding = ~frame_mask if remove_embodiment else None
-                    view = draw_points(view, depth, cer, intrinsics, voxel, occluding=occluding)
+                pose = width = None
+                if settings.add_cer:
+                    pose, width = actions["pose"][row].astype(np.float64), float(actions["width"][row])
+                frame = canonicalize_frame(color, depth, intrinsics, frame_mask, pose, width, settings,
+                                           background, seen, background_depth)
                 frame_number = int(frames["frame_index"][row])
-                clouds.add(frame_number, np.concatenate(cloud, axis=0), np.concatenate(label))
+                clouds.add(frame_number, frame.points, frame.labels)
                 depth_view_mm = raw_depth_mm = None
                 if options.with_depth:
-                    view_depth = canonical_depth(depth, mask, background_depth, cer, intrinsics, voxel)
-                    depth_view_mm, raw_depth_mm = artifacts.depth_to_mm(view_depth), artifacts.depth_to_mm(depth)
+                    depth_view_mm, raw_depth_mm = artifacts.depth_to_mm(frame.view_depth), artifacts.depth_to_mm(depth)
                 views.add(frame_number, Path(frames["color_path"][row]), Path(frames["depth_path"][row]),
-                          view, color, depth_view_mm, raw_depth_mm)
-                ctx.count("scene_points_total", len(xyz))
+                          frame.view, color, depth_view_mm, raw_depth_mm)
+                ctx.count("scene_points_total", frame.scene_points)
                 written += 1
         if written != len(kept):
             raise StageError(f"{masks_path}: the mask stream holds fewer frames than the episode's {len(frames['frame_index'])}")

@@ -21,7 +21,7 @@ from ved_data.capture import CaptureMeta, read_color
 from ved_data.errors import StageError
 from ved_data.export.cloud_stats import per_channel_cloud_stats
 from ved_data.native_output import captured_native_output
-from ved_data.export.lerobot_features import ACTION_NAMES, dataset_features, pack_cloud
+from ved_data.export.lerobot_features import ACTION_NAMES, dataset_features, observation_features, pack_cloud
 from ved_data.recipe import Recipe
 from ved_data.stages.base import RunOptions, Stage, StageContext
 
@@ -76,7 +76,6 @@ class ExportStage(Stage):
         root = ctx.output / DATASET_DIR
         repo_id = default_repo_id(recipe, options)
         dataset = LeRobotDataset.create(repo_id=repo_id, fps=int(round(fps)), features=features, root=root, use_videos=True)
-        image_key = f"observation.images.{recipe.export.camera_key}"
         total_frames = 0
         frames_subsampled = 0
         per_episode: dict[str, int] = {}
@@ -102,21 +101,17 @@ class ExportStage(Stage):
                             flat, packed_labels, subsampled = pack_cloud(points, labels, recipe.export.num_points, seed=global_index)
                             frames_subsampled += int(subsampled)
                             state = actions["state"][frame_row].astype(np.float32)
-                            frame: dict[str, Any] = {
-                                image_key: views[cloud_index],
+                            depth_view_mm = views.depth_mm(cloud_index) if options.with_depth else None
+                            frame: dict[str, Any] = observation_features(
+                                flat, packed_labels, views[cloud_index], state, recipe.export.camera_key,
+                                with_state, depth_view_mm,
+                            )
+                            frame.update({
                                 "action": actions["action_cam"][frame_row].astype(np.float32),
-                                "point_cloud": flat,
-                                "point_cloud_label": packed_labels,
-                                "cer.pose": state[:9],
-                                "cer.width": state[9:10],
                                 "phase": np.asarray([actions["phase"][frame_row]], dtype=np.int64),
                                 "recovery_eligible": np.asarray([bool(actions["recovery_eligible"][frame_row])]),
                                 "task": recipe.task.description,
-                            }
-                            if with_state:
-                                frame["observation.state"] = state
-                            if options.with_depth:
-                                frame[f"{image_key}_depth"] = views.depth_mm(cloud_index)[:, :, None]
+                            })
                             if options.keep_original_views:
                                 frame[f"original.images.{recipe.export.camera_key}"] = read_color(
                                     Path(frames["color_path"][frame_row]), frame_number
