@@ -80,8 +80,6 @@ def canonicalize_frame(
     if settings.remove_embodiment and mask is None:
         raise ValueError("this variant removes the embodiment: an embodiment mask is needed")
     xyz, rgb = canonical_scene_cloud(color, depth_m, intrinsics, mask, settings.workspace, settings.voxel_size)
-    cloud = [np.concatenate([xyz, rgb], axis=1)]
-    label = [np.full(len(xyz), LABEL_SCENE, dtype=np.uint8)]
     if mask is not None:
         if background is None:
             background = np.zeros((*intrinsics.shape, 3), dtype=np.uint8)
@@ -95,11 +93,22 @@ def canonicalize_frame(
             raise ValueError("this variant adds the CER: its pose and width are needed")
         cer = cer_points(np.asarray(pose, dtype=np.float64), float(width), design=settings.cer_design,
                          geometry=settings.geometry, voxel_size=settings.voxel_size)
-        cloud.append(np.concatenate([cer, np.zeros_like(cer)], axis=1).astype(np.float32))
-        label.append(np.full(len(cer), LABEL_CER, dtype=np.uint8))
         occluding = ~mask if mask is not None else None
         view = draw_points(view, depth_m, cer, intrinsics, settings.voxel_size, occluding=occluding)
     view_depth = None
     if settings.with_depth:
         view_depth = canonical_depth(depth_m, mask, background_depth, cer, intrinsics, settings.voxel_size)
-    return CanonicalFrame(np.concatenate(cloud, axis=0), np.concatenate(label), view, view_depth, len(xyz))
+    return CanonicalFrame(*_cloud_with_cer(xyz, rgb, cer), view, view_depth, len(xyz))
+
+
+def _cloud_with_cer(xyz: np.ndarray, rgb: np.ndarray, cer: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """(M + K, 6) float32 scene rows then the CER's (black), and their labels, written into one array."""
+    count = len(xyz) + (0 if cer is None else len(cer))
+    points = np.zeros((count, 6), dtype=np.float32)
+    points[: len(xyz), :3] = xyz
+    points[: len(xyz), 3:] = rgb
+    labels = np.full(count, LABEL_SCENE, dtype=np.uint8)
+    if cer is not None:
+        points[len(xyz):, :3] = cer
+        labels[len(xyz):] = LABEL_CER
+    return points, labels

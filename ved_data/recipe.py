@@ -4,7 +4,7 @@ A recipe is data, not code: it names the task string that goes into the dataset,
 crop, the voxel size, the gripper model and the settings of every stage. The paper's reference
 values are the defaults here, named once, so that a recipe only says what differs.
 Sections owned by a stage's own config class (hands, lifting, masks, frames, width_map, filter,
-phases) are validated by that class when the stage builds it.
+phases, robot) are validated by that class when the stage builds it.
 """
 
 from __future__ import annotations
@@ -94,6 +94,7 @@ class Recipe(BaseModel):
     width_map: dict[str, Any] = Field(default_factory=dict)
     filter: dict[str, Any] = Field(default_factory=dict)
     phases: dict[str, Any] = Field(default_factory=dict)
+    robot: dict[str, Any] = Field(default_factory=dict, description="robot, gripper model and camera extrinsics (ved_data.robot.config)")
 
     def digest(self) -> str:
         """Stable short hash of every setting, recorded as provenance in the dataset."""

@@ -67,37 +67,52 @@ def render_mask(
 ) -> np.ndarray:
     """(H, W) bool: the pixels to remove for the robot whose convex parts are `parts_cam` (camera frame).
 
+    Only the robot's bounding box (grown by the dilation) is rasterized and filtered: a robot
+    covers a part of the frame, and the per-pixel work scales with that part.
+
     Args:
         parts_cam: per part, (V, 3) hull vertices in the camera frame.
         dilation_px: side of the square dilation kernel (0 = none).
         depth_m: the frame's measured depth (0 = none); with `depth_margin_m`, a dilated pixel is
             removed only where its depth is inside the covering part's range ± the margin, or unknown.
     """
-    shape = intrinsics.shape
-    mask = np.zeros(shape, dtype=bool)
-    gate = depth_m is not None and depth_margin_m is not None
-    near = np.full(shape, np.inf, dtype=np.float32) if gate else np.empty(shape, dtype=np.float32)
-    far = np.zeros(shape, dtype=np.float32) if gate else np.empty(shape, dtype=np.float32)
+    height, width = intrinsics.shape
+    full = np.zeros((height, width), dtype=bool)
+    projected = []
     for vertices in parts_cam:
         if vertices[:, 2].min() < NEAR_PLANE_M:
             logger.debug("a robot part crosses the camera's near plane; left out of the mask")
             continue
         uv, z = project_points(vertices, intrinsics)
-        _fill_part(mask, near, far, uv, z)
-    if not mask.any():
-        return mask
+        projected.append((uv, z))
+    if not projected:
+        return full
+    grow = dilation_px // 2 + 1
+    all_uv = np.concatenate([uv for uv, _ in projected])
+    x0, y0 = (max(int(np.floor(c)) - grow, 0) for c in all_uv.min(axis=0))
+    x1 = min(int(np.ceil(all_uv[:, 0].max())) + grow + 1, width)
+    y1 = min(int(np.ceil(all_uv[:, 1].max())) + grow + 1, height)
+    if x0 >= x1 or y0 >= y1:
+        return full  # the robot is outside the image
+    shape = (y1 - y0, x1 - x0)
+    gate = depth_m is not None and depth_margin_m is not None
+    mask = np.zeros(shape, dtype=bool)
+    near = np.full(shape, np.inf, dtype=np.float32)
+    far = np.zeros(shape, dtype=np.float32)
+    for uv, z in projected:
+        _fill_part(mask, near, far, uv - (x0, y0), z)
     kernel = np.ones((dilation_px, dilation_px), dtype=np.uint8) if dilation_px > 1 else None
     if kernel is not None:
         mask = cv2.dilate(mask.view(np.uint8), kernel).view(bool)
-    if not gate:
-        return mask
-    if kernel is not None:
-        far = cv2.dilate(far, kernel)
-        near = cv2.erode(near, kernel)
-    depth = np.asarray(depth_m, dtype=np.float32)
-    margin = np.float32(depth_margin_m)
-    unknown = ~(depth > 0)
-    return mask & (unknown | ((depth >= near - margin) & (depth <= far + margin)))
+    if gate:
+        if kernel is not None:
+            far = cv2.dilate(far, kernel)
+            near = cv2.erode(near, kernel)
+        depth = np.asarray(depth_m, dtype=np.float32)[y0:y1, x0:x1]
+        margin = np.float32(depth_margin_m)
+        mask &= ~(depth > 0) | ((depth >= near - margin) & (depth <= far + margin))
+    full[y0:y1, x0:x1] = mask
+    return full
 
 
 def raycast_depth(vertices_cam: np.ndarray, faces: np.ndarray, intrinsics: CameraIntrinsics, threads: int = 0) -> np.ndarray:
