@@ -74,7 +74,7 @@ def episode_background(
 def fill_embodiment(color: np.ndarray, mask: np.ndarray, background: np.ndarray, seen: np.ndarray) -> np.ndarray:
     """(H, W, 3) uint8: `color` with masked pixels taken from `background`, inpainting what no frame saw."""
     out = color.copy()
-    np.copyto(out, background, where=mask[..., None])
+    out[mask] = background[mask]  # boolean rows: a fraction of np.copyto(where=mask[..., None])'s cost
     unseen = mask & ~seen
     if unseen.any():
         out = cv2.inpaint(out, unseen.astype(np.uint8), INPAINT_RADIUS_PX, cv2.INPAINT_TELEA)
@@ -119,9 +119,16 @@ def splat_points(
     within &= (u >= 0) & (u < width) & (v >= 0) & (v < height)
     zz = np.broadcast_to(z[:, None], u.shape)
     np.minimum.at(zbuffer, (v[within], u[within]), zz[within])
-    scene = depth_m.astype(np.float64)
-    blocks = scene > 0 if occluding is None else (scene > 0) & occluding
-    visible = np.isfinite(zbuffer) & (~blocks | (zbuffer < scene))
+    visible = np.zeros((height, width), dtype=bool)
+    if not within.any():
+        return visible, zbuffer
+    # the z-test only where points landed (their bounding box), not over the whole frame
+    rows = slice(int(v[within].min()), int(v[within].max()) + 1)
+    cols = slice(int(u[within].min()), int(u[within].max()) + 1)
+    scene = depth_m[rows, cols].astype(np.float64)
+    box = zbuffer[rows, cols]
+    blocks = scene > 0 if occluding is None else (scene > 0) & occluding[rows, cols]
+    visible[rows, cols] = np.isfinite(box) & (~blocks | (box < scene))
     return visible, zbuffer
 
 

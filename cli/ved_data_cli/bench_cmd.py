@@ -1,4 +1,4 @@
-"""`ved-data bench hands|retarget|real|canonical|loader|pipeline|jobs|augment`: print benchmark figures (and JSON with --json)."""
+"""`ved-data bench hands|retarget|real|canonical|loader|pipeline|jobs|augment|deploy`: print benchmark figures (and JSON with --json)."""
 
 from __future__ import annotations
 
@@ -143,6 +143,18 @@ def augment(
     from ved_data.bench.augment import bench_augment_cli
 
     _show("bench augment", bench_augment_cli(dataset, samples, EXAMPLE_RAW), as_json)
+
+
+@bench_app.command("deploy")
+def deploy(
+    repeats: int = typer.Option(30, help="Rounds; each runs every mode once, round-robin."),
+    frame: Optional[Path] = typer.Option(None, help="Folder with TUM_color.png / TUM_depth.png (default: tests/data/rgbd_tum_desk)."),
+    as_json: bool = JsonOpt,
+) -> None:
+    """Added latency per 640x480 frame on one core of the live canonicalizer (mask_cer, cer_only) over the plain cloud path, and vs Open3D."""
+    from ved_data.bench.deploy import DESK_FRAME_DIR, bench_deploy
+
+    _show("bench deploy", bench_deploy(repeats, frame or DESK_FRAME_DIR), as_json)
 
 
 def register(app: typer.Typer) -> None:

@@ -4,7 +4,8 @@ On one real 640x480 RGB-D frame (the TUM desk, tests/data/rgbd_tum_desk) with th
 at known joints (`ved_data.robot.composite`), pinned to one CPU core, each mode of the live
 canonicalizer is timed against the plain cloud path in the same run: `vanilla` (deproject, crop,
 voxelize, pack: what any point-cloud policy needs anyway). The calls run round-robin and
-`added_latency_ms[mode]` is the median over rounds of (mode − vanilla) in the same round: `mask_cer` adds forward kinematics, the rendered mask and the view's
+`added_latency_ms[mode]` is the median over rounds of (mode − vanilla) in the same round, in CPU
+time of the one core (`_wall`: the same in wall time, which on a shared machine also counts waits): `mask_cer` adds forward kinematics, the rendered mask and the view's
 fill, `cer_only` the CER and its drawing. `ratio_vs_open3d` = Open3D's `create_from_rgbd_image →
 crop → voxel_down_sample` on the same frame over the plain path (> 1: ours is faster).
 """
@@ -70,21 +71,25 @@ def one_core() -> Iterator[int]:
         cv2.setNumThreads(before_threads)
 
 
-def _interleaved_ms(calls: dict[str, Any], repeats: int, warmup: int = 3) -> dict[str, np.ndarray]:
-    """(repeats,) ms per call of each function, run round-robin (order rotated each round), so that a
-    change of machine load hits every function alike and per-round differences cancel it."""
+def _interleaved_ms(calls: dict[str, Any], repeats: int, warmup: int = 3) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """(repeats,) CPU and wall ms per call of each function, run round-robin (order rotated each
+    round), so that a change of machine load hits every function alike and per-round differences
+    cancel it. CPU time (`time.thread_time`) is what one core spends on the frame, whatever else
+    shares that core; wall time also counts the waits for it."""
     names = list(calls)
     for _ in range(warmup):
         for name in names:
             calls[name]()
-    times = {name: np.zeros(repeats) for name in names}
+    cpu = {name: np.zeros(repeats) for name in names}
+    wall = {name: np.zeros(repeats) for name in names}
     for round_index in range(repeats):
         shift = round_index % len(names)
         for name in names[shift:] + names[:shift]:
-            start = time.perf_counter()
+            start_cpu, start_wall = time.thread_time(), time.perf_counter()
             calls[name]()
-            times[name][round_index] = 1e3 * (time.perf_counter() - start)
-    return times
+            cpu[name][round_index] = 1e3 * (time.thread_time() - start_cpu)
+            wall[name][round_index] = 1e3 * (time.perf_counter() - start_wall)
+    return cpu, wall
 
 
 def bench_deploy(repeats: int = 30, frame_dir: Path = DESK_FRAME_DIR) -> dict[str, Any]:
@@ -121,21 +126,21 @@ def bench_deploy(repeats: int = 30, frame_dir: Path = DESK_FRAME_DIR) -> dict[st
     calls["fk_and_mask"] = lambda: robot.mask(robot.frame(joints, T_cam_base), DESK_INTRINSICS, scene.depth_m)
     figures: dict[str, Any] = {}
     with one_core() as core:
-        times = _interleaved_ms(calls, repeats)
-    plain = float(np.median(times["vanilla"]))
-    figures["added_latency_ms"] = {mode: float(np.median(times[mode] - times["vanilla"])) for mode in ("mask_cer", "cer_only")}
-    figures["mode_ms"] = {mode: float(np.median(times[mode])) for mode in ("vanilla", "cer_only", "mask_cer")}
-    figures["plain_ms"] = plain
-    open3d_ms = float(np.median(times["open3d"]))
-    figures["open3d_ms"] = open3d_ms
-    figures["ratio_vs_open3d"] = open3d_ms / plain
-    figures["ratio_vs_open3d_by_mode"] = {mode: open3d_ms / figures["mode_ms"][mode] for mode in ("vanilla", "cer_only", "mask_cer")}
-    figures["fk_and_mask_ms"] = float(np.median(times["fk_and_mask"]))
+        cpu, wall = _interleaved_ms(calls, repeats)
+    modes = ("vanilla", "cer_only", "mask_cer")
+    for suffix, times in (("", cpu), ("_wall", wall)):
+        plain = float(np.median(times["vanilla"]))
+        figures[f"added_latency_ms{suffix}"] = {mode: float(np.median(times[mode] - times["vanilla"])) for mode in ("mask_cer", "cer_only")}
+        figures[f"mode_ms{suffix}"] = {mode: float(np.median(times[mode])) for mode in modes}
+        figures[f"plain_ms{suffix}"] = plain
+        figures[f"open3d_ms{suffix}"] = float(np.median(times["open3d"]))
+        figures[f"ratio_vs_open3d{suffix}"] = figures[f"open3d_ms{suffix}"] / plain
+        figures[f"fk_and_mask_ms{suffix}"] = float(np.median(times["fk_and_mask"]))
     figures["robot_pixels"] = int(scene.robot.sum())
     figures["frame_shape"] = [int(s) for s in scene.depth_m.shape]
     figures["core"] = core
     figures["repeats"] = repeats
     figures["open3d_omp_num_threads"] = os.environ.get("OMP_NUM_THREADS", "unset (pinned to one core)")
-    logger.info("deploy: plain %.2f ms, +%.2f ms mask_cer, +%.2f ms cer_only", plain,
+    logger.info("deploy: plain %.2f ms, +%.2f ms mask_cer, +%.2f ms cer_only (CPU time)", figures["plain_ms"],
                 figures["added_latency_ms"]["mask_cer"], figures["added_latency_ms"]["cer_only"])
     return figures
