@@ -1,0 +1,142 @@
+"""Teleoperated robot episodes in from a LeRobot dataset, out as a ved-data dataset that lerobot merges with
+a human one, and that the live canonicalizer reproduces frame by frame from the joints alone.
+
+The robot source is a real LeRobot dataset written by lerobot's own writer: six 10 fps frames of
+the real TUM desk capture with the Panda rendered in along a short reach-and-close trajectory
+(colour video, lerobot's lossless depth video in mm, the URDF's joint positions as
+`observation.state`): what a teleoperated Franka recording with a depth camera holds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import ONE_EPISODE_NUM_POINTS
+from ved_data.bench.deploy import DESK_INTRINSICS, DESK_WORKSPACE, PANDA_ON_DESK_JOINTS, desk_frame, panda_on_desk_extrinsics
+from ved_data.deploy import LiveCanonicalizer
+from ved_data.recipe import WorkspaceSection, load_recipe
+from ved_data.robot import RobotEmbodiment, RobotModel
+from ved_data.robot.composite import composite_robot
+from ved_data.robot.episodes import (
+    RobotDatasetError,
+    RobotSource,
+    episode_robot_background,
+    import_robot_dataset,
+    open_robot_dataset,
+    read_robot_episode,
+)
+
+FRAMES = 6
+
+
+def _trajectory() -> np.ndarray:
+    q = np.repeat(PANDA_ON_DESK_JOINTS[None], FRAMES, axis=0)
+    q[:, 0] += np.linspace(0.0, 0.15, FRAMES)  # swing
+    q[:, 3] += np.linspace(0.0, 0.2, FRAMES)  # reach
+    q[:, -1] = np.linspace(0.04, 0.01, FRAMES)  # close the fingers
+    return q
+
+
+@pytest.fixture(scope="module")
+def robot_source(tmp_path_factory) -> RobotSource:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    color, depth = desk_frame()
+    visual = RobotModel("example-robot-data:panda", "visual")
+    names = list(visual.joint_names)
+    root = tmp_path_factory.mktemp("robot-src") / "franka_teleop"
+    features = {
+        "observation.images.cam": {"dtype": "video", "shape": (480, 640, 3), "names": ["height", "width", "channels"]},
+        "observation.images.cam_depth": {"dtype": "video", "shape": (480, 640, 1), "names": ["height", "width", "channels"],
+                                         "info": {"is_depth_map": True}},
+        "observation.state": {"dtype": "float32", "shape": (len(names),), "names": names},
+        "action": {"dtype": "float32", "shape": (len(names),), "names": names},
+    }
+    dataset = LeRobotDataset.create(repo_id="lab/franka_teleop", fps=10, features=features, root=root, use_videos=True)
+    joints = _trajectory()
+    for t, q in enumerate(joints):
+        scene = composite_robot(color, depth, DESK_INTRINSICS, visual, q, panda_on_desk_extrinsics(), "panda_link0")
+        dataset.add_frame({
+            "observation.images.cam": scene.color,
+            "observation.images.cam_depth": np.round(scene.depth_m * 1000).astype(np.uint16)[:, :, None],
+            "observation.state": q.astype(np.float32),
+            "action": joints[min(t + 1, FRAMES - 1)].astype(np.float32),
+            "task": "reach the desk",
+        })
+    dataset.save_episode()
+    dataset.finalize()
+    return RobotSource(root, "lab/franka_teleop")
+
+
+@pytest.fixture(scope="module")
+def imported(robot_source, tmp_path_factory):
+    recipe = load_recipe("pour_balls")
+    recipe = recipe.model_copy(update={
+        "workspace": WorkspaceSection(min=DESK_WORKSPACE.min, max=DESK_WORKSPACE.max),
+        "export": recipe.export.model_copy(update={"num_points": ONE_EPISODE_NUM_POINTS}),
+    })
+    robot = RobotEmbodiment()
+    output = tmp_path_factory.mktemp("robot-out") / "robot_ds"
+    summary = import_robot_dataset(robot_source, output, recipe, DESK_INTRINSICS, panda_on_desk_extrinsics(), robot=robot)
+    return output, summary, robot
+
+
+def test_robot_dataset_imports_with_the_human_features(imported, one_episode_dataset) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    output, summary, robot = imported
+    assert summary["frames"] == FRAMES and summary["episodes"] == 1
+    robot_ds = LeRobotDataset(summary["repo_id"], root=output)
+    human_root, human_repo = one_episode_dataset
+    human_ds = LeRobotDataset(human_repo, root=human_root)
+    shapes = lambda ds: {k: tuple(v["shape"]) for k, v in ds.meta.features.items()}  # noqa: E731
+    assert shapes(robot_ds) == shapes(human_ds)
+    columns = robot_ds.hf_dataset.with_format("numpy")[:]
+    widths = np.asarray(columns["cer.width"]).reshape(-1)
+    np.testing.assert_allclose(widths, 2 * _trajectory()[:, -1], atol=1e-6)  # the fingers close
+    labels = np.asarray(columns["point_cloud_label"])
+    assert ((labels == 2).sum(axis=1) > 0).all() and ((labels == 1).sum(axis=1) > 1000).all()
+    actions, states = np.asarray(columns["action"]), np.asarray(columns["observation.state"])
+    np.testing.assert_allclose(actions[:-1], states[1:], atol=1e-6)  # absolute next-pose actions, as for humans
+
+
+def test_live_canonicalizer_reproduces_the_robot_export_from_joints(imported, robot_source) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    output, summary, robot = imported
+    source = open_robot_dataset(robot_source)
+    episode = read_robot_episode(source, robot_source, 0)
+    T_cam_base = panda_on_desk_extrinsics()
+    masks = np.stack([robot.mask(robot.frame(q, T_cam_base), DESK_INTRINSICS, d) for q, d in zip(episode.joints, episode.depths)])
+    background, seen = episode_robot_background(episode.colors, masks)
+    live = LiveCanonicalizer.from_dataset(output, DESK_INTRINSICS, "mask_cer", robot=robot, background=background, seen=seen)
+    columns = LeRobotDataset(summary["repo_id"], root=output).hf_dataset.with_format("numpy")[:]
+    for t in (0, FRAMES - 1):
+        out = live(episode.colors[t], episode.depths[t], episode.joints[t], T_cam_base=T_cam_base, seed=t)
+        for key in ("point_cloud", "point_cloud_label", "cer.pose", "cer.width", "observation.state"):
+            np.testing.assert_array_equal(out[key], np.asarray(columns[key][t]).astype(out[key].dtype), err_msg=key)
+
+
+def test_robot_and_human_datasets_merge_with_lerobot(imported, one_episode_dataset, tmp_path) -> None:
+    from lerobot.datasets.aggregate import aggregate_datasets
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    output, summary, _ = imported
+    human_root, human_repo = one_episode_dataset
+    merged_root = tmp_path / "merged"
+    aggregate_datasets([human_repo, summary["repo_id"]], "ved-data/human_and_robot", roots=[human_root, output], aggr_root=merged_root)
+    merged = LeRobotDataset("ved-data/human_and_robot", root=merged_root)
+    human = LeRobotDataset(human_repo, root=human_root)
+    assert merged.meta.total_episodes == 2
+    assert merged.meta.total_frames == human.meta.total_frames + FRAMES
+    robot_first = merged[human.meta.total_frames]  # the robot episode's first frame, video decoded
+    robot_ds = LeRobotDataset(summary["repo_id"], root=output)
+    np.testing.assert_array_equal(robot_first["point_cloud"].numpy(), robot_ds[0]["point_cloud"].numpy())
+    assert robot_first["task"] == load_recipe("pour_balls").task.description  # the recipe's task string, as for humans
+    assert merged[0]["observation.images.cam"].shape == robot_first["observation.images.cam"].shape
+
+
+def test_a_source_without_depth_is_one_clear_error(robot_source) -> None:
+    with pytest.raises(RobotDatasetError, match="lacks observation.images.cam_ir"):
+        open_robot_dataset(RobotSource(robot_source.root, robot_source.repo_id, depth_key="observation.images.cam_ir"))
