@@ -140,3 +140,48 @@ def test_robot_and_human_datasets_merge_with_lerobot(imported, one_episode_datas
 def test_a_source_without_depth_is_one_clear_error(robot_source) -> None:
     with pytest.raises(RobotDatasetError, match="lacks observation.images.cam_ir"):
         open_robot_dataset(RobotSource(robot_source.root, robot_source.repo_id, depth_key="observation.images.cam_ir"))
+
+
+def test_processor_step_in_a_lerobot_pipeline_matches_the_export(imported, robot_source) -> None:
+    """A LeRobot robot observation (`cam`, `cam_depth` mm, `<joint>.pos`) through lerobot's own
+    `RobotProcessorPipeline` with the step comes out as the imported dataset's first frame."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.processor import RobotProcessorPipeline
+    from lerobot.processor.converters import observation_to_transition, transition_to_observation
+
+    from ved_data.deploy.processor import CanonicalizeObservationStep
+
+    output, summary, robot = imported
+    source = open_robot_dataset(robot_source)
+    episode = read_robot_episode(source, robot_source, 0)
+    step = CanonicalizeObservationStep(dataset=str(output), mode="cer_only", T_cam_base=panda_on_desk_extrinsics().tolist())
+    pipeline = RobotProcessorPipeline(steps=[step], to_transition=observation_to_transition, to_output=transition_to_observation)
+    observation = {"cam": episode.colors[0], "cam_depth": np.round(episode.depths[0] * 1000).astype(np.uint16)[:, :, None]}
+    observation.update({f"{name}.pos": float(q) for name, q in zip(robot.model.joint_names, episode.joints[0])})
+    out = pipeline(observation)
+    assert "cam" not in out and "cam_depth" not in out
+    columns = LeRobotDataset(summary["repo_id"], root=output).hf_dataset.with_format("numpy")[:]
+    for key in ("cer.pose", "cer.width", "observation.state"):  # cer_only keeps the arm: compare the state
+        np.testing.assert_array_equal(out[key], np.asarray(columns[key][0]).astype(np.float32), err_msg=key)
+    assert (out["point_cloud_label"] == 2).sum() == (np.asarray(columns["point_cloud_label"][0]) == 2).sum()
+    assert step.get_config()["mode"] == "cer_only"
+    with pytest.raises(Exception, match="panda_joint1.pos"):
+        pipeline({"cam": observation["cam"], "cam_depth": observation["cam_depth"]})
+
+
+def test_example_runs_a_policy_on_recorded_frames(imported, robot_source) -> None:
+    import importlib.util
+
+    from conftest import REPO_ROOT
+
+    spec = importlib.util.spec_from_file_location("deploy_policy", REPO_ROOT / "examples" / "deploy_policy.py")
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    output, summary, _ = imported
+    actions = example.run(output, robot_source.root, panda_on_desk_extrinsics(), "ved_data.reference_policies:cer_following", limit=3)
+    assert len(actions) == 3 and all(a.shape == (10,) and np.isfinite(a).all() for a in actions)
+    # the CER-following reference policy, fitted on the imported episode, finds each frame's own next pose
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    stored = np.asarray(LeRobotDataset(summary["repo_id"], root=output).hf_dataset.with_format("numpy")[:]["action"])
+    np.testing.assert_allclose(np.stack(actions), stored[:3], atol=1e-5)
