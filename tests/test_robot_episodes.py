@@ -185,3 +185,23 @@ def test_example_runs_a_policy_on_recorded_frames(imported, robot_source) -> Non
 
     stored = np.asarray(LeRobotDataset(summary["repo_id"], root=output).hf_dataset.with_format("numpy")[:]["action"])
     np.testing.assert_allclose(np.stack(actions), stored[:3], atol=1e-5)
+
+
+def test_robot_import_command(robot_source, tmp_path) -> None:
+    import json
+
+    from typer.testing import CliRunner
+
+    from ved_data_cli.app import app
+
+    (tmp_path / "camera.json").write_text(json.dumps({"width": 640, "height": 480, "fx": DESK_INTRINSICS.fx, "fy": DESK_INTRINSICS.fy,
+                                                      "cx": DESK_INTRINSICS.cx, "cy": DESK_INTRINSICS.cy}))
+    (tmp_path / "T.json").write_text(json.dumps(panda_on_desk_extrinsics().tolist()))
+    args = ["robot-import", str(robot_source.root), "--output", str(tmp_path / "out"), "--camera", str(tmp_path / "camera.json"),
+            "--extrinsics", str(tmp_path / "T.json"), "--set", "export.num_points=1024",
+            "--set", f"workspace.min={list(DESK_WORKSPACE.min)}", "--set", f"workspace.max={list(DESK_WORKSPACE.max)}"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert f"frames: {FRAMES}" in result.output
+    again = CliRunner().invoke(app, args)  # the output now exists: a VedError, which `main` prints as one line
+    assert again.exit_code == 1 and isinstance(again.exception, RobotDatasetError) and "not empty" in str(again.exception)

@@ -203,7 +203,7 @@ def clean(
 
 
 # Commands that live in their own modules; each defines `register(app)` (kept small and separate).
-COMMAND_MODULES = ("bench_cmd", "view_cmd", "push_cmd", "augment_cmd", "diagnose_cmd")
+COMMAND_MODULES = ("bench_cmd", "view_cmd", "push_cmd", "augment_cmd", "diagnose_cmd", "robot_cmd")
 
 
 def _register_command_modules() -> None:
