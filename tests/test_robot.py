@@ -54,6 +54,26 @@ def test_rendered_mask_removes_the_robot_and_spares_the_scene(scene) -> None:
     assert 1 - _points(color, depth, ~composite.robot & ~ungated) / scene_points > 3 * scene_removed
 
 
+
+def test_dilation_covers_calibration_and_joint_error(scene) -> None:
+    """Extrinsics off by 3 mm and 0.3 degrees, every joint reading off by 0.5 degrees: the dilated,
+    depth-gated mask still removes the robot and spares the scene; undilated it would miss part of it."""
+    from scipy.spatial.transform import Rotation
+
+    composite, robot = scene["composite"], scene["robot"]
+    T = scene["T_cam_base"].copy()
+    T[:3, 3] += (0.003, -0.003, 0.003)
+    T[:3, :3] = Rotation.from_euler("xyz", [0.3, 0.3, 0.3], degrees=True).as_matrix() @ T[:3, :3]
+    joints = PANDA_ON_DESK_JOINTS + np.deg2rad(0.5) * np.array([1, -1, 1, -1, 1, -1, 1, 0])
+    frame = robot.frame(joints, T)
+    color, depth = composite.color, composite.depth_m
+    robot_points, scene_points = _points(color, depth, composite.robot), _points(color, depth, ~composite.robot)
+    mask = robot.mask(frame, DESK_INTRINSICS, depth)
+    assert 1 - _points(color, depth, composite.robot & ~mask) / robot_points >= 0.99
+    assert 1 - _points(color, depth, ~composite.robot & ~mask) / scene_points <= 0.01
+    undilated = RobotEmbodiment(robot.config.model_copy(update={"dilation_px": 0}), model=robot.model).mask(frame, DESK_INTRINSICS, depth)
+    assert 1 - _points(color, depth, composite.robot & ~undilated) / robot_points < 0.99
+
 def test_mask_render_agrees_with_ray_casting(scene) -> None:
     """The convex-part raster (deployment's renderer) against Open3D ray casting of the same parts."""
     from scipy.spatial import ConvexHull
