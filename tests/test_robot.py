@@ -122,6 +122,30 @@ def test_cer_sits_at_the_tcp_within_a_millimetre(scene) -> None:
     assert np.linalg.norm(origin - (pads[0] + pads[1]) / 2) < 1e-3
 
 
+def test_a_recorded_tcp_pose_gives_the_same_cer_pose(scene) -> None:
+    """Without a URDF: the CER pose from a recorded TCP-link (hand) pose equals forward kinematics'."""
+    from ved_data.robot.embodiment import gripper_pose
+
+    robot, T_cam_base = scene["robot"], scene["T_cam_base"]
+    robot.model.set_joints(PANDA_ON_DESK_JOINTS)
+    T_cam_hand = T_cam_base @ robot.model.link_pose("panda_hand", "panda_link0")
+    np.testing.assert_allclose(gripper_pose(robot.config, T_cam_hand), scene["frame"].T_cam_gripper, atol=1e-12)
+
+
+def test_bench_deploy_prints_one_json_line() -> None:
+    import json
+
+    from typer.testing import CliRunner
+
+    from ved_data_cli.app import app
+
+    result = CliRunner().invoke(app, ["bench", "deploy", "--json", "--repeats", "2"])
+    assert result.exit_code == 0, result.output
+    figures = json.loads(result.output.strip().splitlines()[-1])
+    assert set(figures["added_latency_ms"]) == {"mask_cer", "cer_only"}
+    assert figures["plain_ms"] > 0 and figures["ratio_vs_open3d"] > 0 and figures["frame_shape"] == [480, 640]
+
+
 def test_bad_robot_input_is_one_clear_error(scene) -> None:
     with pytest.raises(RobotError, match="8 joint positions"):
         scene["robot"].frame(np.zeros(7), scene["T_cam_base"])

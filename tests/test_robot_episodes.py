@@ -165,6 +165,12 @@ def test_processor_step_in_a_lerobot_pipeline_matches_the_export(imported, robot
         np.testing.assert_array_equal(out[key], np.asarray(columns[key][0]).astype(np.float32), err_msg=key)
     assert (out["point_cloud_label"] == 2).sum() == (np.asarray(columns["point_cloud_label"][0]) == 2).sum()
     assert step.get_config()["mode"] == "cer_only"
+    from lerobot.configs.types import FeatureType, PipelineFeatureType, PolicyFeature
+
+    described = step.transform_features({PipelineFeatureType.OBSERVATION: {"cam": PolicyFeature(FeatureType.VISUAL, (3, 480, 640))}})
+    observed = described[PipelineFeatureType.OBSERVATION]
+    assert "cam" not in observed and observed["point_cloud"].shape == (ONE_EPISODE_NUM_POINTS * 6,)
+    assert observed["observation.images.cam"] == PolicyFeature(FeatureType.VISUAL, (3, 480, 640))
     with pytest.raises(Exception, match="panda_joint1.pos"):
         pipeline({"cam": observation["cam"], "cam_depth": observation["cam_depth"]})
 

@@ -29,7 +29,7 @@ from ved_data.geometry.rotations import pose_to_action
 from ved_data.geometry.voxel import WorkspaceBox
 from ved_data.recipe import Recipe, recipe_from_dict
 from ved_data.robot.config import RobotError, robot_config
-from ved_data.robot.embodiment import RobotEmbodiment, RobotFrame, gripper_pose
+from ved_data.robot.embodiment import RobotEmbodiment, RobotFrame
 from ved_data.stages.canonical import gripper_geometry
 
 logger = logging.getLogger(__name__)
@@ -154,7 +154,3 @@ class LiveCanonicalizer:
         return observation_features(flat, labels, frame.view, state, self.settings.recipe.export.camera_key,
                                     self.settings.with_state, depth_view_mm)
 
-
-def cer_pose_from_tcp(robot_section: dict | None, T_cam_tcplink: np.ndarray) -> np.ndarray:
-    """The CER pose from a recorded TCP-link pose, with the recipe's gripper model (no URDF needed)."""
-    return gripper_pose(robot_config(robot_section), T_cam_tcplink)
