@@ -7,7 +7,8 @@ voxelize, pack: what any point-cloud policy needs anyway). The calls run round-r
 `added_latency_ms[mode]` is the median over rounds of (mode − vanilla) in the same round, in CPU
 time of the one core (`_wall`: the same in wall time, which on a shared machine also counts waits): `mask_cer` adds forward kinematics, the rendered mask and the view's
 fill, `cer_only` the CER and its drawing. `ratio_vs_open3d` = Open3D's `create_from_rgbd_image →
-crop → voxel_down_sample` on the same frame over the plain path (> 1: ours is faster).
+crop → voxel_down_sample` on the same frame over the plain path (> 1: ours is faster). The
+`_near` figures: the same robot 1.25 m from the camera instead of 2.05 m (13 % of the frame, not 4 %).
 """
 
 from __future__ import annotations
@@ -36,14 +37,18 @@ DESK_WORKSPACE = WorkspaceBox(min=(-1.5, -1.2, 0.3), max=(1.5, 1.2, 3.5))
 PANDA_ON_DESK_JOINTS = np.array([0.0, 0.2, 0.0, -2.0, 0.0, 2.3, 0.785, 0.03])
 
 
-def panda_on_desk_extrinsics() -> np.ndarray:
+# The same robot 1.25 m from the camera, in front of the desk: 13 % of the frame instead of 4 %.
+PANDA_NEAR_BASE_M = (0.1, 0.25, 1.25)
+
+
+def panda_on_desk_extrinsics(base_position: tuple[float, float, float] = (0.15, 0.02, 2.05)) -> np.ndarray:
     """T_cam_base of the desk scene: base z up (camera −y), base x toward the camera, turned 35° about z."""
     from scipy.spatial.transform import Rotation
 
     T = np.eye(4)
     facing = np.column_stack([[0, 0, -1], [1, 0, 0], [0, -1, 0]]).astype(float)
     T[:3, :3] = facing @ Rotation.from_euler("z", 35, degrees=True).as_matrix()
-    T[:3, 3] = (0.15, 0.02, 2.05)
+    T[:3, 3] = base_position
     return T
 
 
@@ -102,9 +107,8 @@ def bench_deploy(repeats: int = 30, frame_dir: Path = DESK_FRAME_DIR) -> dict[st
     from ved_data.robot.composite import composite_robot
 
     color, depth = desk_frame(frame_dir)
-    T_cam_base, joints = panda_on_desk_extrinsics(), PANDA_ON_DESK_JOINTS
+    joints = PANDA_ON_DESK_JOINTS
     visual = RobotModel("example-robot-data:panda", "visual")
-    scene = composite_robot(color, depth, DESK_INTRINSICS, visual, joints, T_cam_base, "panda_link0")
     recipe = recipe_from_dict({"task": {"name": "deploy_bench", "description": "bench"},
                                "workspace": {"min": list(DESK_WORKSPACE.min), "max": list(DESK_WORKSPACE.max)}})
     robot = RobotEmbodiment()
@@ -114,29 +118,31 @@ def bench_deploy(repeats: int = 30, frame_dir: Path = DESK_FRAME_DIR) -> dict[st
     pinhole = o3d.camera.PinholeCameraIntrinsic(640, 480, DESK_INTRINSICS.fx, DESK_INTRINSICS.fy,
                                                 DESK_INTRINSICS.cx, DESK_INTRINSICS.cy)
     box = o3d.geometry.AxisAlignedBoundingBox(DESK_WORKSPACE.min_array, DESK_WORKSPACE.max_array)
-
-    def run_open3d() -> None:
-        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
-            o3d.geometry.Image(np.ascontiguousarray(scene.color)), o3d.geometry.Image(scene.depth_m),
-            depth_scale=1.0, depth_trunc=float(np.inf), convert_rgb_to_intensity=False)
-        o3d.geometry.PointCloud.create_from_rgbd_image(rgbd, pinhole).crop(box).voxel_down_sample(0.005)
-
-    calls = {mode: (lambda c=c: c(scene.color, scene.depth_m, joints, T_cam_base=T_cam_base)) for mode, c in canonicalizers.items()}
-    calls["open3d"] = run_open3d
-    calls["fk_and_mask"] = lambda: robot.mask(robot.frame(joints, T_cam_base), DESK_INTRINSICS, scene.depth_m)
     figures: dict[str, Any] = {}
-    with one_core() as core:
-        cpu, wall = _interleaved_ms(calls, repeats)
     modes = ("vanilla", "cer_only", "mask_cer")
-    for suffix, times in (("", cpu), ("_wall", wall)):
-        plain = float(np.median(times["vanilla"]))
-        figures[f"added_latency_ms{suffix}"] = {mode: float(np.median(times[mode] - times["vanilla"])) for mode in ("mask_cer", "cer_only")}
-        figures[f"mode_ms{suffix}"] = {mode: float(np.median(times[mode])) for mode in modes}
-        figures[f"plain_ms{suffix}"] = plain
-        figures[f"open3d_ms{suffix}"] = float(np.median(times["open3d"]))
-        figures[f"ratio_vs_open3d{suffix}"] = figures[f"open3d_ms{suffix}"] / plain
-        figures[f"fk_and_mask_ms{suffix}"] = float(np.median(times["fk_and_mask"]))
-    figures["robot_pixels"] = int(scene.robot.sum())
+    for scene_name, T_cam_base in (("", panda_on_desk_extrinsics()), ("_near", panda_on_desk_extrinsics(PANDA_NEAR_BASE_M))):
+        scene = composite_robot(color, depth, DESK_INTRINSICS, visual, joints, T_cam_base, "panda_link0")
+
+        def run_open3d(scene=scene) -> None:
+            rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+                o3d.geometry.Image(np.ascontiguousarray(scene.color)), o3d.geometry.Image(scene.depth_m),
+                depth_scale=1.0, depth_trunc=float(np.inf), convert_rgb_to_intensity=False)
+            o3d.geometry.PointCloud.create_from_rgbd_image(rgbd, pinhole).crop(box).voxel_down_sample(0.005)
+
+        calls = {mode: (lambda c=c, s=scene, T=T_cam_base: c(s.color, s.depth_m, joints, T_cam_base=T)) for mode, c in canonicalizers.items()}
+        calls["open3d"] = run_open3d
+        calls["fk_and_mask"] = lambda s=scene, T=T_cam_base: robot.mask(robot.frame(joints, T), DESK_INTRINSICS, s.depth_m)
+        with one_core() as core:
+            cpu, wall = _interleaved_ms(calls, repeats)
+        for suffix, times in ((scene_name, cpu), (f"{scene_name}_wall", wall)):
+            plain = float(np.median(times["vanilla"]))
+            figures[f"added_latency_ms{suffix}"] = {mode: float(np.median(times[mode] - times["vanilla"])) for mode in ("mask_cer", "cer_only")}
+            figures[f"mode_ms{suffix}"] = {mode: float(np.median(times[mode])) for mode in modes}
+            figures[f"plain_ms{suffix}"] = plain
+            figures[f"open3d_ms{suffix}"] = float(np.median(times["open3d"]))
+            figures[f"ratio_vs_open3d{suffix}"] = figures[f"open3d_ms{suffix}"] / plain
+            figures[f"fk_and_mask_ms{suffix}"] = float(np.median(times["fk_and_mask"]))
+        figures[f"robot_pixel_share{scene_name}"] = float(scene.robot.mean())
     figures["frame_shape"] = [int(s) for s in scene.depth_m.shape]
     figures["core"] = core
     figures["repeats"] = repeats

@@ -111,9 +111,9 @@ class LiveCanonicalizer:
             self._robot = RobotEmbodiment(robot_config(getattr(self.settings.recipe, "robot", None)))
         return self._robot
 
-    def robot_frame(self, joints: np.ndarray, T_cam_base: np.ndarray | None = None) -> RobotFrame:
-        """The robot at `joints`: CER pose, width and convex parts in the camera."""
-        return self.robot.frame(joints, T_cam_base)
+    def robot_frame(self, joints: np.ndarray, T_cam_base: np.ndarray | None = None, with_parts: bool = True) -> RobotFrame:
+        """The robot at `joints`: CER pose, width and (`with_parts`) convex parts in the camera."""
+        return self.robot.frame(joints, T_cam_base, with_parts)
 
     def __call__(
         self,
@@ -138,7 +138,7 @@ class LiveCanonicalizer:
         settings = self.frame_settings
         robot_frame = None
         if joints is not None:
-            robot_frame = self.robot_frame(joints, T_cam_base)
+            robot_frame = self.robot_frame(joints, T_cam_base, with_parts=settings.remove_embodiment and mask is None)
             tcp_pose, width = robot_frame.T_cam_gripper, robot_frame.width
         if tcp_pose is None or width is None:
             raise RobotError("the robot state is needed: joint positions, or a TCP pose and a gripper width")

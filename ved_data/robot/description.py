@@ -147,8 +147,3 @@ class RobotModel:
         graph = self.scene.graph
         return {node: np.asarray(graph.get(frame_to=node, frame_from=base_link)[0]) for node in graph.nodes_geometry}
 
-
-@functools.lru_cache(maxsize=8)
-def load_robot(urdf: str, geometry: str = "collision") -> RobotModel:
-    """A `RobotModel` per (description, geometry), loaded once per process (loading parses meshes)."""
-    return RobotModel(urdf, geometry)

@@ -61,8 +61,9 @@ class RobotEmbodiment:
             raise RobotError("robot: no camera extrinsics (set robot.T_cam_base in the recipe or pass T_cam_base)")
         return configured
 
-    def frame(self, joints: np.ndarray, T_cam_base: np.ndarray | None = None) -> RobotFrame:
-        """Forward kinematics at `joints` (the URDF's actuated joints, in order) seen from the camera."""
+    def frame(self, joints: np.ndarray, T_cam_base: np.ndarray | None = None, with_parts: bool = True) -> RobotFrame:
+        """Forward kinematics at `joints` (the URDF's actuated joints, in order) seen from the camera;
+        `with_parts=False` skips posing the convex parts (only the CER's pose and width are needed)."""
         T_cam_base = self._extrinsics(T_cam_base)
         model, base = self.model, self.config.base_link
         model.set_joints(joints)
@@ -71,8 +72,10 @@ class RobotEmbodiment:
         opening_in_base = T_base_tcp[:3, :3] @ self._opening
         separation = abs(float(np.dot(left - right, opening_in_base)))
         width = self.config.width_scale * separation + self.config.width_offset
-        node_poses = {node: T_cam_base @ T for node, T in model.node_poses(base).items()}
-        parts = tuple(part.vertices @ node_poses[part.node][:3, :3].T + node_poses[part.node][:3, 3] for part in model.parts)
+        parts: tuple[np.ndarray, ...] = ()
+        if with_parts:
+            node_poses = {node: T_cam_base @ T for node, T in model.node_poses(base).items()}
+            parts = tuple(part.vertices @ node_poses[part.node][:3, :3].T + node_poses[part.node][:3, 3] for part in model.parts)
         return RobotFrame(T_cam_base @ T_base_tcp @ self._tcp_to_gripper, width, parts)
 
     def mask(self, frame: RobotFrame, intrinsics: CameraIntrinsics, depth_m: np.ndarray | None = None) -> np.ndarray:
