@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from ved_data import artifacts
-from ved_data.bench.real import DEFAULT_LABELS, score_sequence, write_raw_episode
+from ved_data.bench.real import DEFAULT_LABELS, labelled_rows, score_sequence, write_raw_episode
 from ved_data.bench.synthetic import run_stages
 from ved_data.perception.real_labels import load_labelled_sequence
 
@@ -38,11 +38,30 @@ def test_zed_masks_cover_the_arm_and_keep_the_bottle(zed_sequence, tmp_path):
     folder = write_raw_episode(zed_sequence, tmp_path / "raw" / "zed")
     report = run_stages([folder], tmp_path / "ws", ["ingest", "hands", "masks"])
     masks = artifacts.load_masks(_artifact(report, "zed", "masks") / artifacts.MASKS_FILE)
-    coverage, object_masked = score_sequence(zed_sequence, masks)
+    rows = labelled_rows(zed_sequence, artifacts.load_table(_artifact(report, "zed", "ingest") / artifacts.FRAMES_TABLE))
+    assert rows == list(range(12))
+    coverage, object_masked = score_sequence(zed_sequence, masks, rows)
     # Main before the traced arm and the skin test: coverage median 0.58, bottle masked median 0.18.
     assert np.median(coverage) >= 0.9
     assert np.median(object_masked) <= 0.1
     assert max(object_masked) <= 0.25
+
+
+def test_fetch_fast_frames_follow_the_arm_once_depth_is_paired(tmp_path):
+    """The Fetch recording stores depth a frame late; while the arm moves fast (000025-000030) the
+    stored pairing put the mask a frame's motion away from the arm (coverage 0.0-0.2, plush masked
+    0.17-0.19). Ingest re-pairs it; the whole 40-frame sequence runs as a user's would."""
+    sequence = load_labelled_sequence(DEFAULT_LABELS / "fetch_pick_plush", DEFAULT_LABELS.parent)
+    folder = write_raw_episode(sequence, tmp_path / "raw" / "fetch")
+    report = run_stages([folder], tmp_path / "ws", ["ingest", "hands", "masks"])
+    masks = artifacts.load_masks(_artifact(report, "fetch", "masks") / artifacts.MASKS_FILE)
+    rows = labelled_rows(sequence, artifacts.load_table(_artifact(report, "fetch", "ingest") / artifacts.FRAMES_TABLE))
+    assert rows[-1] is None, "the last colour frame has no depth partner and is dropped"
+    fast = [i for i, frame in enumerate(sequence.frames) if frame.name in {"000025", "000027", "000030"}]
+    for i in fast:
+        frame, mask = sequence.frames[i], masks[rows[i]]
+        assert mask[frame.arm].mean() >= 0.9, frame.name
+        assert mask[frame.held_object].mean() <= 0.05, frame.name
 
 
 @pytest.mark.parametrize("noise", [False, True], ids=["exact", "with_pixel_noise"])

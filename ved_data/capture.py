@@ -99,6 +99,11 @@ class CaptureMeta(BaseModel):
         default=None, description="optional 4x4 camera-to-robot-base extrinsics (maps camera points to base)"
     )
     timestamps: list[float] | None = Field(default=None, description="optional per-frame timestamps, seconds")
+    depth_frame_offset: int | None = Field(
+        default=None,
+        description="depth frame t + offset was captured with colour frame t (recorders that save the two streams "
+        "unsynchronized); omitted: ingest estimates it from edge alignment on moving frames; 0: pair as stored",
+    )
 
     @field_validator("T_base_camera")
     @classmethod

@@ -33,21 +33,40 @@ DEFAULT_LABELS = Path(__file__).resolve().parents[2] / "tests" / "data" / "real_
 STAGES = ("ingest", "hands", "masks")
 
 
+def source_frames(sequence: LabelledSequence) -> list[tuple[Path, Path]]:
+    """(colour, depth) of every frame of the recording the labels were drawn on, in time order.
+
+    The whole sequence runs, not only its labelled frames: stages that look at neighbouring frames
+    (the colour–depth pairing, mask consistency) see what a user's run sees.
+    """
+    first = sequence.frames[0]
+    colours = sorted(first.image.parent.glob(f"*{first.image.suffix}"))
+    return [(colour, first.depth.parent / f"{colour.stem}{first.depth.suffix}") for colour in colours]
+
+
 def write_raw_episode(sequence: LabelledSequence, folder: Path) -> Path:
-    """The sequence's labelled frames as a raw episode in our folder layout (copies, never moves)."""
+    """The labelled recording as a raw episode in our folder layout (copies, never moves)."""
     (folder / "color").mkdir(parents=True)
     (folder / "depth").mkdir(parents=True)
-    first = float(sequence.frames[0].name)
+    frames = source_frames(sequence)
+    first = float(frames[0][0].stem)
     unit = float(sequence.camera.get("seconds_per_name_unit", 1.0 / sequence.camera["fps"]))
     timestamps = []
-    for number, frame in enumerate(sequence.frames):
-        shutil.copyfile(frame.image, folder / "color" / f"{number:06d}{frame.image.suffix}")
-        shutil.copyfile(frame.depth, folder / "depth" / f"{number:06d}.png")
-        timestamps.append((float(frame.name) - first) * unit)
+    for number, (colour, depth) in enumerate(frames):
+        shutil.copyfile(colour, folder / "color" / f"{number:06d}{colour.suffix}")
+        shutil.copyfile(depth, folder / "depth" / f"{number:06d}.png")
+        timestamps.append((float(colour.stem) - first) * unit)
     meta = {"schema_version": 1, "camera": sequence.camera["camera"], "depth_scale": sequence.camera["depth_scale"],
             "depth_registered_to_color": True, "fps": sequence.camera["fps"], "timestamps": timestamps}
     (folder / "capture.json").write_text(json.dumps(meta, indent=1))
     return folder
+
+
+def labelled_rows(sequence: LabelledSequence, ingest_frames: dict[str, np.ndarray]) -> list[int | None]:
+    """Each labelled frame's row in the ingested episode (None: dropped, e.g. left without a depth partner)."""
+    names = [colour.stem for colour, _ in source_frames(sequence)]
+    row_of_raw = {int(Path(path).stem): row for row, path in enumerate(ingest_frames["color_path"])}
+    return [row_of_raw.get(names.index(frame.name)) for frame in sequence.frames]
 
 
 def _stage_folder(report, episode: str, stage: str) -> Path:
@@ -62,10 +81,13 @@ def _spread(prefix: str, values: list[float]) -> dict[str, float]:
     return {**percentile_figures(prefix, values, 10), **percentile_figures(prefix, values, 90)}
 
 
-def score_sequence(sequence: LabelledSequence, masks: np.ndarray) -> tuple[list[float], list[float]]:
+def score_sequence(sequence: LabelledSequence, masks: np.ndarray, rows: list[int | None]) -> tuple[list[float], list[float]]:
     """Per-frame arm coverage (frames with an arm) and object-masked share (frames holding one)."""
     coverage, object_masked = [], []
-    for frame, mask in zip(sequence.frames, masks, strict=True):
+    for frame, row in zip(sequence.frames, rows, strict=True):
+        if row is None:
+            continue
+        mask = masks[row]
         if frame.arm.any():
             coverage.append(float(mask[frame.arm].mean()))
         if frame.held and frame.held_object.any():
@@ -82,6 +104,7 @@ def bench_real(labels_root: Path = DEFAULT_LABELS, data_root: Path | None = None
     all_object: list[float] = []
     flag_counts: dict[str, int] = {}
     total_frames = 0
+    unpaired = 0
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         root = Path(tmp)
         folders = [write_raw_episode(s, root / "raw" / s.name) for s in sequences]
@@ -93,7 +116,12 @@ def bench_real(labels_root: Path = DEFAULT_LABELS, data_root: Path | None = None
             masks_dir = _stage_folder(report, sequence.name, "masks")
             hands_dir = _stage_folder(report, sequence.name, "hands")
             masks = artifacts.load_masks(masks_dir / artifacts.MASKS_FILE)
-            coverage, object_masked = score_sequence(sequence, masks)
+            ingest_dir = _stage_folder(report, sequence.name, "ingest")
+            rows = labelled_rows(sequence, artifacts.load_table(ingest_dir / artifacts.FRAMES_TABLE))
+            coverage, object_masked = score_sequence(sequence, masks, rows)
+            unpaired += sum(row is None for row in rows)
+            ingest_counts = (read_manifest(ingest_dir) or {}).get("counters", {})
+            figures[f"{sequence.name}_depth_frame_offset"] = int(ingest_counts.get("depth_frame_offset", 0))
             all_coverage += coverage
             all_object += object_masked
             figures.update({f"{sequence.name}_{k}": v for k, v in _spread("arm_coverage", coverage).items()})
@@ -107,12 +135,13 @@ def bench_real(labels_root: Path = DEFAULT_LABELS, data_root: Path | None = None
             if mask_frames.is_file():
                 trusted = artifacts.load_table(mask_frames)["mask_trusted"]
                 flag_counts["mask_untrusted"] = flag_counts.get("mask_untrusted", 0) + int((~trusted).sum())
-            total_frames += len(sequence.frames)
+            total_frames += masks.shape[0]
             manifest = read_manifest(masks_dir) or {}
             figures[f"{sequence.name}_masks_ms_per_frame"] = 1000.0 * float(manifest.get("seconds", 0.0)) / len(sequence.frames)
     figures.update(_spread("arm_coverage", all_coverage))
     figures.update(_spread("object_masked", all_object))
     figures.update({f"flag_{name}_fraction": count / max(1, total_frames) for name, count in sorted(flag_counts.items())})
-    figures.update({"labelled_frames": total_frames, "frames_with_arm": len(all_coverage),
+    figures.update({"labelled_frames": sum(len(s.frames) for s in sequences), "frames_run": total_frames,
+                    "labelled_frames_unpaired": unpaired, "frames_with_arm": len(all_coverage),
                     "frames_holding_object": len(all_object), "datasets": [s.name for s in sequences]})
     return figures

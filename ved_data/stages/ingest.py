@@ -7,6 +7,11 @@ Pillow); a file whose pixel data are corrupt past a valid header fails in the fi
 decodes it, with the same error naming file and frame. The cache key
 includes a fingerprint of the raw files (names, sizes, modification times and the bytes of
 `capture.json`), so editing or replacing a raw frame re-runs the pipeline from here.
+
+Ingest also decides which depth frame goes with which colour frame: a capture's own
+`depth_frame_offset`, else the offset edge alignment finds (:mod:`ved_data.perception.stream_sync`;
+recorders that save colour and depth unsynchronized pair them a frame apart). The frame table
+holds the pairs, so every later stage reads them; frames left without a partner are dropped.
 """
 
 from __future__ import annotations
@@ -14,14 +19,18 @@ from __future__ import annotations
 import hashlib
 import logging
 import struct
+from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from ved_data import artifacts
 from ved_data.capture import RawEpisode
 from ved_data.errors import CaptureError
-from ved_data.stages.base import Stage, StageContext
+from ved_data.perception.stream_sync import SyncConfig, estimate_depth_offset, paired_rows
+from ved_data.recipe import Recipe
+from ved_data.stages.base import RunOptions, Stage, StageContext
 
 logger = logging.getLogger(__name__)
 
@@ -92,9 +101,28 @@ def validate_frame_headers(episode: RawEpisode) -> None:
                                path=depth_path, frame=index)
 
 
+def depth_offset(episode: RawEpisode, config: SyncConfig) -> int:
+    """The capture's own `depth_frame_offset`, else the one edge alignment finds (logged when not 0)."""
+    if episode.meta.depth_frame_offset is not None:
+        return episode.meta.depth_frame_offset
+    estimate = estimate_depth_offset(episode.num_frames, episode.read_color, episode.read_depth_m, config)
+    if estimate.offset:
+        scores = ", ".join(f"{k:+d}: {v:.2f}" for k, v in sorted(estimate.chamfer_px.items()))
+        logger.warning(
+            "%s: depth frame t%+d lines up with colour frame t (mean colour-edge distance of moving depth edges, px: %s; "
+            "%d frames with motion); re-paired, %d frame(s) at the end without a partner dropped. Set "
+            "depth_frame_offset in capture.json to override.",
+            episode.name, estimate.offset, scores, estimate.informative_frames, abs(estimate.offset),
+        )
+    return estimate.offset
+
+
 class IngestStage(Stage):
     name = "ingest"
-    version = 2  # 2: raw paths stored absolute (#17); header-only validation left the frame index unchanged
+    version = 3  # 2: raw paths stored absolute (#17); 3: colour-depth pairing offset estimated and applied
+
+    def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
+        return {"sync": asdict(SyncConfig())}
 
     def input_fingerprint(self, episode: RawEpisode | None) -> str:
         assert episode is not None
@@ -108,15 +136,21 @@ class IngestStage(Stage):
         episode = ctx.episode
         assert episode is not None
         validate_frame_headers(episode)
+        offset = depth_offset(episode, SyncConfig())
+        colour_rows, depth_rows = paired_rows(episode.num_frames, offset)
+        if colour_rows.size == 0:
+            raise CaptureError(f"no frame left after pairing colour with depth at offset {offset}",
+                               path=episode.folder / "capture.json")
         artifacts.write_table(
             ctx.output / artifacts.FRAMES_TABLE,
             {
-                "frame_index": np.arange(episode.num_frames, dtype=np.int64),
-                "timestamp": episode.timestamps.astype(np.float64),
-                "color_path": np.asarray([str(p) for p in episode.color_paths]),
-                "depth_path": np.asarray([str(p) for p in episode.depth_paths]),
+                "frame_index": np.arange(colour_rows.size, dtype=np.int64),
+                "timestamp": episode.timestamps[colour_rows].astype(np.float64),
+                "color_path": np.asarray([str(episode.color_paths[i]) for i in colour_rows]),
+                "depth_path": np.asarray([str(episode.depth_paths[i]) for i in depth_rows]),
             },
         )
         (ctx.output / artifacts.CAPTURE_COPY).write_text(episode.meta.model_dump_json(indent=2))
-        ctx.count("frames", episode.num_frames)
+        ctx.count("frames", int(colour_rows.size))
+        ctx.count("depth_frame_offset", offset)
         logger.debug("ingested %s: %d frames", episode.name, episode.num_frames)
