@@ -8,16 +8,21 @@ points of the depth-connected region in a short slab ahead, within the arm's rad
 current axis, move the axis to their centroid and turn it toward them (by a bounded angle), and
 repeat until the slab is empty (the arm left the image, or ended at the body).
 
-Everything is vectorized over the region's points; the loop runs over slabs (a few dozen at most).
+Everything is vectorized over the region's points; the loop runs over slabs (a few dozen at most),
+and each slab looks only at the centroids a k-d tree (scipy's ``cKDTree``) returns within the
+slab's bounding sphere, so a frame whose connected region holds a whole person and a table costs
+what the arm costs.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 import logging
+import math
+
+import numpy as np
+from scipy.spatial import cKDTree
 
 from ved_data.errors import VedError
 
@@ -149,26 +154,32 @@ def _trace_on_centroids(points: np.ndarray, weights: np.ndarray, wrist: np.ndarr
     centre = np.asarray(wrist, dtype=np.float64) - config.start_behind_m * direction
     arm = np.zeros(points.shape[0], dtype=bool)
     core = np.zeros(points.shape[0], dtype=bool)
+    tree = cKDTree(points)
     travelled = 0.0
     max_turn = np.deg2rad(config.max_turn_deg)
     while travelled < config.max_length_m:
-        rel = points - centre
+        radius = config.radius_m + config.radius_growth * travelled
+        # Every slab point lies within hypot(slab, radius) of the slab's start: those are the candidates.
+        # Sorted, so that sums and averages run in the same order as over the whole array.
+        candidates = np.sort(np.asarray(tree.query_ball_point(centre, math.hypot(config.slab_m, radius)), dtype=np.int64))
+        rel = points[candidates] - centre
         along = rel @ direction
         lateral = np.linalg.norm(rel - along[:, None] * direction, axis=1)
-        radius = config.radius_m + config.radius_growth * travelled
-        in_slab = (along >= 0.0) & (along <= config.slab_m) & (lateral <= radius)
-        count = int(weights[in_slab].sum())
+        inside = (along >= 0.0) & (along <= config.slab_m) & (lateral <= radius)
+        slab = candidates[inside]
+        along, lateral = along[inside], lateral[inside]
+        count = int(weights[slab].sum())
         if count < config.min_slab_points:
             break
-        fill = _weighted_percentile(lateral[in_slab], weights[in_slab], 0.9) / radius
+        fill = _weighted_percentile(lateral, weights[slab], 0.9) / radius
         logger.debug("arm slab at %.2f m: %d points, filled to %.2f of the radius", travelled, count, fill)
         if fill > config.max_fill and travelled >= config.fill_check_after_m:
             break
-        arm |= in_slab
-        core |= in_slab & (lateral <= config.core_fraction * radius)
+        arm[slab] = True
+        core[slab[lateral <= config.core_fraction * radius]] = True
         # The slab's far half says where the arm goes next; the near half is shared with the last slab.
-        far = in_slab & (along >= 0.5 * config.slab_m)
-        use = far if weights[far].sum() >= config.min_slab_points // 2 else in_slab
+        far = slab[along >= 0.5 * config.slab_m]
+        use = far if weights[far].sum() >= config.min_slab_points // 2 else slab
         target = np.average(points[use], axis=0, weights=weights[use])
         direction = _rotate_toward(direction, target - centre, max_turn)
         # Next slab starts half a slab on, re-centred on the arm (the centroid lies on its visible skin).
