@@ -22,11 +22,8 @@ Example:
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-# Below this rotation angle (rad), closed forms with sin(theta)/theta switch to Taylor series.
-SMALL_ANGLE_RAD = 1e-8
-# Below this quaternion dot product gap from 1, slerp falls back to normalized lerp.
-SLERP_LINEAR_DOT = 1.0 - 1e-9
 # Norm below which a 6-D column is considered degenerate (cannot be normalized).
 MIN_COLUMN_NORM = 1e-12
 
@@ -44,20 +41,6 @@ def _normalize(vectors: np.ndarray) -> np.ndarray:
     """Normalize along the last axis; zero vectors stay zero (callers guard degeneracy)."""
     norm = np.linalg.norm(vectors, axis=-1, keepdims=True)
     return vectors / np.maximum(norm, MIN_COLUMN_NORM)
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices `(*, 3, 3)` of vectors `(*, 3)`."""
-    zero = np.zeros(v.shape[:-1])
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    return np.stack(
-        [
-            np.stack([zero, -z, y], axis=-1),
-            np.stack([z, zero, -x], axis=-1),
-            np.stack([-y, x, zero], axis=-1),
-        ],
-        axis=-2,
-    )
 
 
 # --------------------------------------------------------------------------- 6-D representation
@@ -87,72 +70,51 @@ def rotation_from_6d(x: np.ndarray) -> np.ndarray:
     return np.stack([b1, b2, b3], axis=-1)
 
 
-# --------------------------------------------------------------------------- quaternions
+# --------------------------------------------------------------------------- quaternions, axis-angle, distances
+#
+# The conversions are scipy's `Rotation` (quaternion <-> matrix <-> rotation vector, composition,
+# magnitude), wrapped only to keep this module's conventions: (w, x, y, z) order, any leading dims,
+# float64, and the shape check on the first line.
+
+
+def _map(inputs: tuple[np.ndarray, ...], tails: tuple[tuple[int, ...], ...], out_tail: tuple[int, ...], fn) -> np.ndarray:
+    """Apply `fn` to the rows of `inputs` (broadcast, flattened to `(N, *tail)`) that are all finite.
+
+    scipy rejects NaN, while a NaN pose marks a missing frame here and must stay NaN; so rows with
+    a NaN anywhere come out NaN, and the rest go to scipy in one call.
+    """
+    lead = np.broadcast_shapes(*(x.shape[: x.ndim - len(t)] for x, t in zip(inputs, tails)))
+    flats = [np.broadcast_to(x, (*lead, *t)).reshape((-1, *t)) for x, t in zip(inputs, tails)]
+    finite = np.ones(flats[0].shape[0], dtype=bool)
+    for flat in flats:
+        finite &= np.isfinite(flat).all(axis=tuple(range(1, flat.ndim)))
+    out = np.full((flats[0].shape[0], *out_tail), np.nan)
+    if finite.any():
+        out[finite] = fn(*(flat[finite] for flat in flats))
+    return out.reshape((*lead, *out_tail))
+
+
+def _quat(q: np.ndarray) -> Rotation:
+    return Rotation.from_quat(q, scalar_first=True)
 
 
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:
-    """Unit quaternions `(*, 4)` (w, x, y, z; w >= 0) from rotation matrices `(*, 3, 3)`.
-
-    Shepperd's method: of the four algebraically equivalent formulas, use the one whose pivot
-    (4w², 4x², 4y² or 4z²) is largest, which keeps the square root and division well
-    conditioned for every rotation, including angles near pi.
-    """
+    """Unit quaternions `(*, 4)` (w, x, y, z; w >= 0) from rotation matrices `(*, 3, 3)`."""
     R = _check_tail(R, (3, 3), "matrix_to_quat R")
-    r00, r11, r22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    r01, r02, r10, r12, r20, r21 = (
-        R[..., 0, 1], R[..., 0, 2], R[..., 1, 0], R[..., 1, 2], R[..., 2, 0], R[..., 2, 1]
-    )
-    pivots = np.stack(
-        [1 + r00 + r11 + r22, 1 + r00 - r11 - r22, 1 - r00 + r11 - r22, 1 - r00 - r11 + r22],
-        axis=-1,
-    )
-    # Each candidate is 4 * q * q_pivot; dividing by 2*sqrt(pivot) = 4*|q_pivot| gives q.
-    candidates = np.stack(
-        [
-            np.stack([pivots[..., 0], r21 - r12, r02 - r20, r10 - r01], axis=-1),
-            np.stack([r21 - r12, pivots[..., 1], r01 + r10, r02 + r20], axis=-1),
-            np.stack([r02 - r20, r01 + r10, pivots[..., 2], r12 + r21], axis=-1),
-            np.stack([r10 - r01, r02 + r20, r12 + r21, pivots[..., 3]], axis=-1),
-        ],
-        axis=-2,
-    )
-    best = np.argmax(pivots, axis=-1)
-    chosen = np.take_along_axis(candidates, best[..., None, None], axis=-2)[..., 0, :]
-    pivot = np.take_along_axis(pivots, best[..., None], axis=-1)
-    q = chosen / (2.0 * np.sqrt(np.maximum(pivot, MIN_COLUMN_NORM)))
-    q = _normalize(q)
-    return np.where(q[..., :1] < 0, -q, q)
+    return _map((R,), ((3, 3),), (4,), lambda m: Rotation.from_matrix(m).as_quat(canonical=True, scalar_first=True))
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices `(*, 3, 3)` from quaternions `(*, 4)` (w, x, y, z; normalized first)."""
     q = _check_tail(q, (4,), "quat_to_matrix q")
-    w, x, y, z = np.moveaxis(_normalize(q), -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
-        ],
-        axis=-2,
-    )
+    return _map((q,), ((4,),), (3, 3), lambda x: _quat(x).as_matrix())
 
 
 def quat_multiply(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
-    """Hamilton product `q1 ⊗ q2` of quaternions `(*, 4)` (w, x, y, z); broadcasts."""
+    """Hamilton product `q1 ⊗ q2` of unit quaternions `(*, 4)` (w, x, y, z); broadcasts."""
     q1 = _check_tail(q1, (4,), "quat_multiply q1")
     q2 = _check_tail(q2, (4,), "quat_multiply q2")
-    w1, x1, y1, z1 = np.moveaxis(q1, -1, 0)
-    w2, x2, y2, z2 = np.moveaxis(q2, -1, 0)
-    return np.stack(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ],
-        axis=-1,
-    )
+    return _map((q1, q2), ((4,), (4,)), (4,), lambda a, b: (_quat(a) * _quat(b)).as_quat(scalar_first=True))
 
 
 def quat_make_continuous(q: np.ndarray) -> np.ndarray:
@@ -179,94 +141,52 @@ def quat_make_continuous(q: np.ndarray) -> np.ndarray:
 def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     """Spherical linear interpolation between quaternions `(*, 4)` at fractions `t` `(*,)`.
 
-    Takes the shorter arc (flips q1 when q0·q1 < 0); returns unit quaternions `(*, 4)` with
-    `slerp(q0, q1, 0) = q0` and `slerp(q0, q1, 1) = ±q1`. Falls back to normalized linear
-    interpolation when the quaternions are nearly equal, where slerp's formula is 0/0.
+    Pairwise (scipy's `Slerp` interpolates one key sequence, not many pairs): q0 turned by the
+    fraction `t` of the relative rotation q0⁻¹q1, whose rotation vector scipy takes on the shorter
+    arc. Returns unit quaternions `(*, 4)` (w >= 0) with `slerp(q0, q1, 0) = ±q0`, `slerp(q0, q1, 1) = ±q1`.
     """
-    q0 = _normalize(_check_tail(q0, (4,), "slerp q0"))
-    q1 = _normalize(_check_tail(q1, (4,), "slerp q1"))
+    q0 = _check_tail(q0, (4,), "slerp q0")
+    q1 = _check_tail(q1, (4,), "slerp q1")
     t = np.asarray(t, dtype=np.float64)[..., None]
-    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
-    q1 = np.where(dot < 0, -q1, q1)
-    dot = np.abs(dot)
-    theta = np.arccos(np.clip(dot, -1.0, 1.0))
-    sin_theta = np.sin(theta)
-    near = dot > SLERP_LINEAR_DOT
-    safe_sin = np.where(near, 1.0, sin_theta)
-    w0 = np.where(near, 1.0 - t, np.sin((1.0 - t) * theta) / safe_sin)
-    w1 = np.where(near, t, np.sin(t * theta) / safe_sin)
-    return _normalize(w0 * q0 + w1 * q1)
 
+    def turn(a: np.ndarray, b: np.ndarray, fraction: np.ndarray) -> np.ndarray:
+        start = _quat(a)
+        step = Rotation.from_rotvec(fraction * (start.inv() * _quat(b)).as_rotvec())
+        return (start * step).as_quat(canonical=True, scalar_first=True)
 
-# --------------------------------------------------------------------------- axis-angle / distances
+    return _map((q0, q1, t), ((4,), (4,), (1,)), (4,), turn)
 
 
 def axis_angle_to_matrix(v: np.ndarray) -> np.ndarray:
-    """Rotation matrices `(*, 3, 3)` from rotation vectors `(*, 3)` (axis * angle, radians).
-
-    Rodrigues' formula, with Taylor series of sin(θ)/θ and (1 - cos θ)/θ² near θ = 0 so the
-    exponential map is smooth (and exact to float precision) at the identity.
-    """
+    """Rotation matrices `(*, 3, 3)` from rotation vectors `(*, 3)` (axis * angle, radians)."""
     v = _check_tail(v, (3,), "axis_angle_to_matrix v")
-    theta = np.linalg.norm(v, axis=-1)[..., None, None]
-    small = theta < 1e-4
-    safe = np.where(small, 1.0, theta)
-    theta2 = theta * theta
-    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
-    K = _skew(v)
-    return np.eye(3) + a * K + b * (K @ K)
+    return _map((v,), ((3,),), (3, 3), lambda x: Rotation.from_rotvec(x).as_matrix())
 
 
 def quat_to_axis_angle(q: np.ndarray) -> np.ndarray:
     """Rotation vectors `(*, 3)` (angle in [0, pi]) from quaternions `(*, 4)` (w, x, y, z)."""
-    q = _normalize(_check_tail(q, (4,), "quat_to_axis_angle q"))
-    q = np.where(q[..., :1] < 0, -q, q)
-    xyz = q[..., 1:]
-    n = np.linalg.norm(xyz, axis=-1, keepdims=True)
-    w = q[..., :1]
-    angle = 2.0 * np.arctan2(n, w)
-    small = n < SMALL_ANGLE_RAD
-    factor = np.where(small, 2.0 / np.maximum(w, MIN_COLUMN_NORM), angle / np.where(small, 1.0, n))
-    return xyz * factor
+    q = _check_tail(q, (4,), "quat_to_axis_angle q")
+    return _map((q,), ((4,),), (3,), lambda x: _quat(x).as_rotvec())
 
 
 def axis_angle_to_quat(v: np.ndarray) -> np.ndarray:
     """Unit quaternions `(*, 4)` (w, x, y, z) from rotation vectors `(*, 3)`."""
     v = _check_tail(v, (3,), "axis_angle_to_quat v")
-    theta = np.linalg.norm(v, axis=-1, keepdims=True)
-    half = 0.5 * theta
-    small = theta < 1e-4
-    scale = np.where(small, 0.5 - theta * theta / 48.0, np.sin(half) / np.where(small, 1.0, theta))
-    return np.concatenate([np.cos(half), v * scale], axis=-1)
+    return _map((v,), ((3,),), (4,), lambda x: Rotation.from_rotvec(x).as_quat(scalar_first=True))
 
 
 def matrix_to_axis_angle(R: np.ndarray) -> np.ndarray:
-    """Rotation vectors `(*, 3)` (the SO(3) log map, angle in [0, pi]) from matrices `(*, 3, 3)`.
-
-    Goes through Shepperd's quaternion, which stays accurate near pi where the classic
-    `(R - R^T) / (2 sin θ)` formula breaks down.
-    """
+    """Rotation vectors `(*, 3)` (the SO(3) log map, angle in [0, pi]) from matrices `(*, 3, 3)`."""
     R = _check_tail(R, (3, 3), "matrix_to_axis_angle R")
-    return quat_to_axis_angle(matrix_to_quat(R))
+    return _map((R,), ((3, 3),), (3,), lambda m: Rotation.from_matrix(m).as_rotvec())
 
 
 def geodesic_angle(R1: np.ndarray, R2: np.ndarray) -> np.ndarray:
-    """Geodesic distance on SO(3), radians in [0, pi]: the angle of `R1^T R2`; `(*, 3, 3) -> (*,)`.
-
-    Uses atan2(sin θ, cos θ) from the antisymmetric part and the (clipped) trace, which is
-    accurate near 0 and near pi, unlike arccos of the trace alone (error ~1e-8 rad at 0).
-    """
+    """Geodesic distance on SO(3), radians in [0, pi]: the angle of `R1^T R2`; `(*, 3, 3) -> (*,)`."""
     R1 = _check_tail(R1, (3, 3), "geodesic_angle R1")
     R2 = _check_tail(R2, (3, 3), "geodesic_angle R2")
-    R = np.swapaxes(R1, -1, -2) @ R2
-    cos_theta = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
-    vee = np.stack(
-        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]],
-        axis=-1,
-    )
-    sin_theta = np.clip(0.5 * np.linalg.norm(vee, axis=-1), 0.0, 1.0)
-    return np.arctan2(sin_theta, cos_theta)
+    relative = np.swapaxes(R1, -1, -2) @ R2
+    return _map((relative,), ((3, 3),), (1,), lambda m: Rotation.from_matrix(m).magnitude()[:, None])[..., 0]
 
 
 # --------------------------------------------------------------------------- poses and actions

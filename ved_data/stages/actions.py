@@ -46,7 +46,7 @@ def next_in_span(values: np.ndarray, spans: list[tuple[int, int]]) -> np.ndarray
 
 class ActionsStage(Stage):
     name = "actions"
-    version = 1
+    version = 2  # 2: rotations through scipy's Rotation (poses differ by <= 4e-16; float32 actions identical)
     depends_on = ("ingest", "frames")
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
