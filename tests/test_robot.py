@@ -153,3 +153,5 @@ def test_bad_robot_input_is_one_clear_error(scene) -> None:
         RobotEmbodiment(RobotConfig(tcp_link="no_such_link"), model=scene["robot"].model)
     with pytest.raises(RobotError, match="extrinsics"):
         scene["robot"].frame(PANDA_ON_DESK_JOINTS)
+    with pytest.raises(RobotError, match="no_such.urdf: no such URDF file"):
+        RobotModel("/nowhere/no_such.urdf")

@@ -53,7 +53,7 @@ def packaged_urdf(name: str) -> Path:
 
 def _package_resolver(urdf_path: Path):
     """yourdfpy filename handler: `package://NAME/rest` → the folder named NAME above the URDF, + rest."""
-    roots = [parent for parent in urdf_path.parents]
+    roots = list(urdf_path.parents)
 
     def resolve(fname: str) -> str:
         if not fname.startswith("package://"):
@@ -89,6 +89,8 @@ class RobotModel:
     def __init__(self, urdf: str | Path, geometry: str = "collision"):
         import yourdfpy
 
+        if geometry not in ("collision", "visual"):
+            raise RobotError(f"robot geometry must be 'collision' or 'visual', got {geometry!r}")
         self.path = packaged_urdf(str(urdf))
         self.geometry = geometry
         visual = geometry == "visual"
