@@ -142,7 +142,7 @@ def test_a_source_without_depth_is_one_clear_error(robot_source) -> None:
         open_robot_dataset(RobotSource(robot_source.root, robot_source.repo_id, depth_key="observation.images.cam_ir"))
 
 
-def test_processor_step_in_a_lerobot_pipeline_matches_the_export(imported, robot_source) -> None:
+def test_processor_step_in_a_lerobot_pipeline_matches_the_export(imported, robot_source, tmp_path) -> None:
     """A LeRobot robot observation (`cam`, `cam_depth` mm, `<joint>.pos`) through lerobot's own
     `RobotProcessorPipeline` with the step comes out as the imported dataset's first frame."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -173,6 +173,13 @@ def test_processor_step_in_a_lerobot_pipeline_matches_the_export(imported, robot
     assert observed["observation.images.cam"] == PolicyFeature(FeatureType.VISUAL, (3, 480, 640))
     with pytest.raises(Exception, match="panda_joint1.pos"):
         pipeline({"cam": observation["cam"], "cam_depth": observation["cam_depth"]})
+    # a saved pipeline names the step by its registry name and rebuilds it with the same config
+    pipeline.name = "ved_canonicalize"
+    pipeline.save_pretrained(tmp_path / "pipeline")
+    loaded = RobotProcessorPipeline.from_pretrained(tmp_path / "pipeline", config_filename="ved_canonicalize.json",
+                                                    to_transition=observation_to_transition, to_output=transition_to_observation)
+    assert loaded.steps[0].get_config() == step.get_config()
+    np.testing.assert_array_equal(loaded(observation)["cer.pose"], out["cer.pose"])
 
 
 def test_example_runs_a_policy_on_recorded_frames(imported, robot_source) -> None:
