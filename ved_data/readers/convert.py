@@ -1,0 +1,100 @@
+"""Write any reader's recording as the project's own raw layout, frame by frame, atomically.
+
+The episode folder is written under a temporary name and renamed into place only when every
+frame and `capture.json` are written, so a recording that turns out truncated half-way leaves
+no partial episode behind (the error names the file and frame). A `.source.json` stamp records
+which recording (path, size, modification time, format, converter version) made the folder, so
+converting again skips recordings that have not changed: the converted frames keep their
+modification times and everything downstream stays cached.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ved_data.capture import CAPTURE_FILE, CAPTURE_SCHEMA_VERSION, COLOR_DIR, DEPTH_DIR, CaptureMeta
+from ved_data.errors import CaptureError
+from ved_data.readers.base import CaptureReader
+from ved_data.workspace import temporary_name
+
+logger = logging.getLogger(__name__)
+
+SOURCE_STAMP = ".source.json"
+#: Bump when what the converter writes changes (forces re-conversion of every stamped folder).
+CONVERTER_VERSION = 1
+#: zlib level 1: PNG is lossless at every level, and level 1 writes faster than OpenCV's default (3)
+#: for files a little larger.
+PNG_COMPRESSION = 1
+LOG_EVERY_FRAMES = 100
+
+
+def source_stamp(source: Path, fmt: str) -> dict:
+    stat = Path(source).stat()
+    return {"source": str(Path(os.path.abspath(source))), "size": stat.st_size, "mtime_ns": stat.st_mtime_ns,
+            "format": fmt, "converter_version": CONVERTER_VERSION}
+
+
+def is_current(folder: Path, stamp: dict) -> bool:
+    """Whether `folder` is a finished conversion of exactly this recording."""
+    try:
+        return json.loads((folder / SOURCE_STAMP).read_text()) == stamp and (folder / CAPTURE_FILE).is_file()
+    except (OSError, ValueError):
+        return False
+
+
+def write_episode(reader: CaptureReader, folder: Path, stamp: dict | None = None) -> int:
+    """Stream `reader`'s frames into `folder` (the raw layout); returns the number of frames.
+
+    Raises `CaptureError` (and leaves nothing at `folder`) if the recording is bad anywhere.
+    """
+    folder = Path(folder)
+    calibration = reader.calibration()
+    expected = (calibration.camera.height, calibration.camera.width)
+    tmp = folder.with_name(temporary_name(folder.name))
+    (tmp / COLOR_DIR).mkdir(parents=True)
+    (tmp / DEPTH_DIR).mkdir()
+    timestamps: list[float] = []
+    try:
+        for index, frame in enumerate(reader.frames()):
+            if frame.depth.shape != expected or frame.depth.dtype != np.uint16:
+                raise CaptureError(f"depth is {frame.depth.dtype} {frame.depth.shape[::-1]} but the calibration says "
+                                   f"uint16 {expected[::-1]}", path=reader.source, frame=index)
+            if frame.color_jpeg is not None:
+                (tmp / COLOR_DIR / f"{index:06d}.jpg").write_bytes(frame.color_jpeg)
+            else:
+                if frame.color is None or frame.color.shape[:2] != expected:
+                    raise CaptureError(f"colour frame missing or not {expected[1]}x{expected[0]}", path=reader.source, frame=index)
+                cv2.imwrite(str(tmp / COLOR_DIR / f"{index:06d}.png"), cv2.cvtColor(frame.color, cv2.COLOR_RGB2BGR),
+                            [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])
+            cv2.imwrite(str(tmp / DEPTH_DIR / f"{index:06d}.png"), frame.depth, [cv2.IMWRITE_PNG_COMPRESSION, PNG_COMPRESSION])
+            timestamps.append(frame.timestamp)
+            if (index + 1) % LOG_EVERY_FRAMES == 0:
+                logger.info("%s: %d frames converted", reader.name, index + 1)
+        if not timestamps:
+            raise CaptureError("the recording holds no paired colour + depth frame", path=reader.source)
+        meta = CaptureMeta(
+            schema_version=CAPTURE_SCHEMA_VERSION,
+            camera=calibration.camera,
+            depth_scale=calibration.depth_scale,
+            depth_registered_to_color=True,
+            fps=calibration.fps,
+            timestamps=timestamps,
+            **calibration.extra,
+        )
+        (tmp / CAPTURE_FILE).write_text(meta.model_dump_json(indent=2, exclude_none=True))
+        if stamp is not None:
+            (tmp / SOURCE_STAMP).write_text(json.dumps(stamp, indent=2))
+        if folder.exists():
+            shutil.rmtree(folder)
+        os.replace(tmp, folder)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    logger.info("%s: %d frames from %s", reader.name, len(timestamps), reader.source)
+    return len(timestamps)

@@ -1,0 +1,299 @@
+"""ROS 2 bags (a folder with `metadata.yaml`) and ROS 1 `.bag` files, read with `rosbags` (no ROS install).
+
+Colour is a `sensor_msgs/Image` (rgb8, bgr8, rgba8, bgra8, mono8) or a JPEG `CompressedImage`
+topic; depth a `sensor_msgs/Image` in 16UC1 / mono16 (millimetres) or 32FC1 (metres, stored as
+millimetres); intrinsics from the colour topic's `CameraInfo` (plumb_bob / rational_polynomial
+distortion). Quirks:
+
+- Topics are detected when unambiguous (one depth-named image topic, one other image topic; an
+  `aligned_depth_to_color` topic wins over raw depth, its `camera_info` beside the colour topic);
+  otherwise `--topic color=... --topic depth=... --topic info=...` chooses. A named topic that is
+  not in the bag is an error that lists the bag's image topics.
+- Depth must already be registered to colour (same size as colour): a bag carries no factory
+  calibration between the two sensors, and its TF tree is not read. RealSense's
+  `aligned_depth_to_color` topics are.
+- Frames are paired by header stamp within a tolerance, streaming; timestamps are the colour
+  header stamps relative to the first, the first's absolute time kept as `start_time_unix`.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+
+from ved_data.capture import CameraModel, Distortion
+from ved_data.errors import CaptureError
+from ved_data.readers.base import DEFAULT_PAIR_TOLERANCE_S, Frame, StreamCalibration, StreamPairer, require
+
+logger = logging.getLogger(__name__)
+
+FORMAT_ROS2, FORMAT_ROS1 = "ros2", "ros1"
+IMAGE_TYPES = {"sensor_msgs/msg/Image", "sensor_msgs/Image"}
+COMPRESSED_TYPES = {"sensor_msgs/msg/CompressedImage", "sensor_msgs/CompressedImage"}
+INFO_TYPES = {"sensor_msgs/msg/CameraInfo", "sensor_msgs/CameraInfo"}
+DEPTH_SCALE_M = 0.001
+COLOR_CONVERSIONS = {"rgb8": None, "bgr8": cv2.COLOR_BGR2RGB, "rgba8": cv2.COLOR_RGBA2RGB, "bgra8": cv2.COLOR_BGRA2RGB,
+                     "mono8": cv2.COLOR_GRAY2RGB}
+REALSENSE_TOPIC_PREFIX = "/device_0/"  # what the RealSense SDK's recorder writes (ved_data.readers.realsense)
+
+
+def is_ros2_bag(path: Path) -> bool:
+    return Path(path).is_dir() and (Path(path) / "metadata.yaml").is_file()
+
+
+def _bag_topics(path: Path) -> list[str]:
+    from rosbags.highlevel import AnyReader
+
+    try:
+        with AnyReader([Path(path)]) as reader:
+            return [c.topic for c in reader.connections]
+    except Exception:  # noqa: BLE001 - any unreadable bag is "not this format" for detection
+        return []
+
+
+def is_ros1_bag(path: Path) -> bool:
+    """A ROS 1 `.bag` that is not a RealSense SDK recording (those go to the RealSense reader)."""
+    path = Path(path)
+    if not (path.is_file() and path.suffix == ".bag"):
+        return False
+    return not any(t.startswith(REALSENSE_TOPIC_PREFIX) for t in _bag_topics(path))
+
+
+def detect_ros2(path: Path) -> bool:
+    path = Path(path)
+    return is_ros2_bag(path) or (path.is_dir() and any(is_ros2_bag(p) for p in path.iterdir()))
+
+
+def sources_ros2(path: Path) -> list[Path]:
+    path = Path(path)
+    return [path] if is_ros2_bag(path) else sorted(p for p in path.iterdir() if is_ros2_bag(p))
+
+
+def detect_ros1(path: Path) -> bool:
+    path = Path(path)
+    return is_ros1_bag(path) or (path.is_dir() and any(is_ros1_bag(p) for p in path.iterdir()))
+
+
+def sources_ros1(path: Path) -> list[Path]:
+    path = Path(path)
+    return [path] if path.is_file() else sorted(p for p in path.iterdir() if is_ros1_bag(p))
+
+
+def _stamp(message) -> float:
+    """Header stamp in seconds (rosbags gives ROS 1 and ROS 2 times the same sec / nanosec fields)."""
+    return message.header.stamp.sec + message.header.stamp.nanosec * 1e-9
+
+
+def _field(message, *names):
+    for name in names:
+        if hasattr(message, name):
+            return getattr(message, name)
+    raise AttributeError(names[0])
+
+
+class RosBagReader:
+    def __init__(self, source: Path, topics: dict[str, str] | None = None, tolerance: float = DEFAULT_PAIR_TOLERANCE_S):
+        from rosbags.highlevel import AnyReader
+
+        self.source = Path(source)
+        self.name = self.source.stem if self.source.is_file() else self.source.name
+        self.tolerance = tolerance
+        self._reader_cls = AnyReader
+        try:
+            with AnyReader([self.source]) as reader:
+                self._types = {c.topic: c.msgtype for c in reader.connections}
+                self._counts = {}
+                for c in reader.connections:
+                    self._counts[c.topic] = self._counts.get(c.topic, 0) + c.msgcount
+        except Exception as error:  # noqa: BLE001 - rosbags raises its own error classes per storage
+            raise CaptureError(f"not a readable ROS bag ({type(error).__name__}: {error})", path=self.source) from None
+        self.topics = self._choose_topics(dict(topics or {}))
+        self._calibration: StreamCalibration | None = None
+
+    def _image_topics(self) -> list[str]:
+        return sorted(t for t, m in self._types.items() if m in IMAGE_TYPES | COMPRESSED_TYPES)
+
+    def _choose_topics(self, chosen: dict[str, str]) -> dict[str, str]:
+        unknown = set(chosen) - {"color", "depth", "info"}
+        require(not unknown, f"unknown topic kind(s) {sorted(unknown)}: use color=, depth=, info=", self.source)
+        for kind, topic in chosen.items():
+            require(topic in self._types, f"topic {topic!r} ({kind}) is not in the bag; its image topics are "
+                    f"{self._image_topics()}, camera-info topics {sorted(t for t, m in self._types.items() if m in INFO_TYPES)}",
+                    self.source)
+        images = self._image_topics()
+        if "depth" not in chosen:
+            depth = [t for t in images if "depth" in t.lower()]
+            aligned = [t for t in depth if "aligned" in t.lower()]
+            depth = aligned or depth
+            require(len(depth) == 1, f"cannot tell the depth topic: candidates {depth or images}; "
+                    "name it with --topic depth=TOPIC", self.source)
+            chosen["depth"] = depth[0]
+        if "color" not in chosen:
+            color = [t for t in images if "depth" not in t.lower()]
+            require(len(color) == 1, f"cannot tell the colour topic: candidates {color or images}; "
+                    "name it with --topic color=TOPIC", self.source)
+            chosen["color"] = color[0]
+        if "info" not in chosen:
+            infos = sorted(t for t, m in self._types.items() if m in INFO_TYPES)
+            namespace = chosen["color"].rsplit("/", 1)[0]
+            beside = [t for t in infos if t.rsplit("/", 1)[0] == namespace]
+            require(bool(beside), f"missing calibration: no CameraInfo topic beside the colour topic {chosen['color']!r} "
+                    f"(camera-info topics: {infos}); name one with --topic info=TOPIC", self.source)
+            chosen["info"] = beside[0]
+        require(self._types[chosen["info"]] in INFO_TYPES, f"topic {chosen['info']!r} is a {self._types[chosen['info']]}, "
+                "not a sensor_msgs/CameraInfo", self.source)
+        return chosen
+
+    def calibration(self) -> StreamCalibration:
+        if self._calibration is not None:
+            return self._calibration
+        with self._reader_cls([self.source]) as reader:
+            connections = [c for c in reader.connections if c.topic == self.topics["info"]]
+            for connection, _, raw in reader.messages(connections=connections):
+                info = reader.deserialize(raw, connection.msgtype)
+                break
+            else:
+                raise CaptureError(f"missing calibration: camera-info topic {self.topics['info']!r} holds no message",
+                                   path=self.source)
+        K = np.asarray(_field(info, "k", "K"), dtype=np.float64).reshape(3, 3)
+        coeffs = [float(c) for c in _field(info, "d", "D")]
+        require(K[0, 0] > 0 and K[1, 1] > 0, f"camera info on {self.topics['info']!r} has no focal length (K = {K.tolist()})",
+                self.source)
+        distortion = Distortion(coeffs=(coeffs + [0.0] * 4)[: max(4, len(coeffs))]) if any(coeffs) else None
+        camera = CameraModel(width=int(info.width), height=int(info.height), fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2],
+                             distortion=distortion)
+        seconds = self._duration_s()
+        fps = (self._counts.get(self.topics["color"], 1) - 1) / seconds if seconds > 0 else 30.0
+        extra = {"source_format": FORMAT_ROS2 if is_ros2_bag(self.source) else FORMAT_ROS1,
+                 "topics": dict(self.topics), "frame_id": info.header.frame_id}
+        self._calibration = StreamCalibration(camera, DEPTH_SCALE_M, round(fps, 3) if fps > 0 else 30.0, extra)
+        return self._calibration
+
+    def _duration_s(self) -> float:
+        with self._reader_cls([self.source]) as reader:
+            connections = [c for c in reader.connections if c.topic == self.topics["color"]]
+            stamps = [t for _, t, _ in reader.messages(connections=connections)]  # bag receive times: no decoding
+        return (max(stamps) - min(stamps)) * 1e-9 if len(stamps) > 1 else 0.0
+
+    def _color(self, message, msgtype: str, index: int) -> tuple[np.ndarray | None, bytes | None]:
+        if msgtype in COMPRESSED_TYPES:
+            data = bytes(message.data)
+            require(data.startswith(b"\xff\xd8"), f"compressed colour on {self.topics['color']!r} is "
+                    f"{message.format!r}, not JPEG", self.source, index)
+            return None, data
+        encoding = message.encoding.lower()
+        require(encoding in COLOR_CONVERSIONS, f"colour encoding {message.encoding!r} is not supported "
+                f"({sorted(COLOR_CONVERSIONS)})", self.source, index)
+        channels = 1 if encoding == "mono8" else (4 if encoding.endswith("a8") else 3)
+        image = self._pixels(message, np.uint8, channels, index)
+        code = COLOR_CONVERSIONS[encoding]
+        return (image.copy() if code is None else cv2.cvtColor(image, code)), None
+
+    def _pixels(self, message, dtype, channels: int, index: int) -> np.ndarray:
+        item = np.dtype(dtype).itemsize * channels
+        data = np.asarray(message.data, dtype=np.uint8)
+        require(data.size >= message.step * message.height and message.step >= message.width * item,
+                f"image message has {data.size} bytes for {message.width}x{message.height} (step {message.step}): truncated",
+                self.source, index)
+        rows = data[: message.step * message.height].reshape(message.height, message.step)[:, : message.width * item]
+        order = ">" if message.is_bigendian else "<"
+        element = np.dtype(dtype)
+        image = np.ascontiguousarray(rows).view(element.newbyteorder(order) if element.itemsize > 1 else element)
+        return image.reshape(message.height, message.width, channels).squeeze(-1) if channels == 1 else \
+            image.reshape(message.height, message.width, channels)
+
+    def _depth(self, message, index: int) -> np.ndarray:
+        encoding = message.encoding.upper()
+        if encoding in ("16UC1", "MONO16"):
+            return self._pixels(message, np.uint16, 1, index).astype(np.uint16)
+        require(encoding == "32FC1", f"depth encoding {message.encoding!r} is not supported (16UC1, mono16, 32FC1)",
+                self.source, index)
+        metres = np.nan_to_num(self._pixels(message, np.float32, 1, index).astype(np.float32), nan=0.0, posinf=0.0)
+        return np.clip(np.rint(metres / DEPTH_SCALE_M), 0, np.iinfo(np.uint16).max).astype(np.uint16)
+
+    def frames(self) -> Iterator[Frame]:
+        calibration = self.calibration()
+        size = (calibration.camera.height, calibration.camera.width)
+        pairer = StreamPairer(self.tolerance)
+        first: float | None = None
+        count = 0
+        try:
+            with self._reader_cls([self.source]) as reader:
+                connections = [c for c in reader.connections if c.topic in (self.topics["color"], self.topics["depth"])]
+                for connection, _, raw in reader.messages(connections=connections):
+                    message = reader.deserialize(raw, connection.msgtype)
+                    kind = "color" if connection.topic == self.topics["color"] else "depth"
+                    pair = pairer.push(kind, _stamp(message), (message, connection.msgtype))
+                    if pair is None:
+                        continue
+                    stamp, (color_msg, color_type), (depth_msg, _) = pair
+                    color, jpeg = self._color(color_msg, color_type, count)
+                    depth = self._depth(depth_msg, count)
+                    require(depth.shape == size, f"depth on {self.topics['depth']!r} is {depth.shape[1]}x{depth.shape[0]} but "
+                            f"colour is {size[1]}x{size[0]}: depth must be registered to colour (use an aligned depth topic)",
+                            self.source, count)
+                    first = stamp if first is None else first
+                    yield Frame(timestamp=stamp - first, depth=depth, color=color, color_jpeg=jpeg)
+                    count += 1
+        except CaptureError:
+            raise
+        except Exception as error:  # noqa: BLE001 - rosbags/sqlite/lz4 errors of a damaged bag
+            raise CaptureError(f"bag cannot be read past frame {count} ({type(error).__name__}: {error})",
+                               path=self.source, frame=count) from None
+        if first is not None:
+            calibration.extra["start_time_unix"] = first
+        unpaired = pairer.finish()
+        if any(unpaired.values()):
+            logger.warning("%s: %d colour and %d depth message(s) had no partner within %.0f ms and were dropped",
+                           self.source, unpaired["color"], unpaired["depth"], self.tolerance * 1000)
+
+
+def write_ros2_bag(reader, path: Path, color_topic: str = "/camera/color/image_raw",
+                   depth_topic: str = "/camera/aligned_depth_to_color/image_raw",
+                   info_topic: str = "/camera/color/camera_info") -> int:
+    """Write any reader's frames as a ROS 2 bag (rgb8 colour, 16UC1 depth, CameraInfo), with rosbags' writer.
+
+    For exporting a capture to ROS tools, and for the round-trip tests. Returns the frame count.
+    """
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    types = store.types
+    Header, Time = types["std_msgs/msg/Header"], types["builtin_interfaces/msg/Time"]
+    Image, Info = types["sensor_msgs/msg/Image"], types["sensor_msgs/msg/CameraInfo"]
+    RoI = types["sensor_msgs/msg/RegionOfInterest"]
+    calibration = reader.calibration()
+    cam = calibration.camera
+    coeffs = list(cam.distortion.coeffs) if cam.distortion else [0.0] * 5
+    count = 0
+    with Writer(Path(path), version=9) as writer:
+        connections = {topic: writer.add_connection(topic, msgtype, typestore=store)
+                       for topic, msgtype in ((color_topic, Image.__msgtype__), (depth_topic, Image.__msgtype__),
+                                              (info_topic, Info.__msgtype__))}
+        for frame in reader.frames():
+            nanos = int(round(frame.timestamp * 1e9))
+            header = Header(stamp=Time(sec=nanos // 10**9, nanosec=nanos % 10**9), frame_id="camera_color_optical_frame")
+            rgb = np.ascontiguousarray(frame.rgb())
+            depth = np.ascontiguousarray(frame.depth.astype("<u2"))
+            messages = (
+                (color_topic, Image(header=header, height=cam.height, width=cam.width, encoding="rgb8", is_bigendian=0,
+                                    step=cam.width * 3, data=rgb.reshape(-1).view(np.uint8))),
+                (depth_topic, Image(header=header, height=cam.height, width=cam.width, encoding="16UC1", is_bigendian=0,
+                                    step=cam.width * 2, data=depth.reshape(-1).view(np.uint8))),
+                (info_topic, Info(header=header, height=cam.height, width=cam.width,
+                                  distortion_model="rational_polynomial" if len(coeffs) > 5 else "plumb_bob",
+                                  d=np.asarray(coeffs, dtype=np.float64),
+                                  k=np.asarray([cam.fx, 0, cam.cx, 0, cam.fy, cam.cy, 0, 0, 1], dtype=np.float64),
+                                  r=np.eye(3).reshape(-1), p=np.asarray([cam.fx, 0, cam.cx, 0, 0, cam.fy, cam.cy, 0, 0, 0, 1, 0],
+                                                                        dtype=np.float64),
+                                  binning_x=0, binning_y=0, roi=RoI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))),
+            )
+            for topic, message in messages:
+                writer.write(connections[topic], nanos, store.serialize_cdr(message, message.__msgtype__))
+            count += 1
+    return count
