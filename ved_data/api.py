@@ -116,25 +116,78 @@ def ingest(
     on_episode_done: Callable[[EpisodeReport], None] | None = None,
     on_stage: Callable[[str, str], None] | None = None,
     wait: bool = False,
+    fmt: str | None = None,
+    topics: dict[str, str] | None = None,
 ) -> RunReport:
     """Run ingest → hands → masks → frames → actions for every episode under `raw_root`.
 
     The raw root is stored absolute; ingesting a moved raw root into the same workspace finds the
-    work cached (the keys follow the content) and re-points the stored frame paths.
+    work cached (the keys follow the content) and re-points the stored frame paths. A recording
+    in another format (`ved_data.readers`, detected or `fmt`) is first converted into the
+    project's layout inside the workspace, which then serves as the raw root; a recording that
+    cannot be converted fails as its episode's ingest, and the others go on.
     """
+    from ved_data.readers import resolve_format
+    from ved_data.readers.folder import FORMAT as FOLDER_FORMAT
+
     ws = Workspace(Path(workspace))
     raw_root = Path(os.path.abspath(raw_root))
     recipe = apply_overrides(load_recipe(task), overrides)
     check_recipe(recipe)
-    folders = discover_episodes(raw_root)
+    reader_format = resolve_format(raw_root, fmt)
+    folders = discover_episodes(raw_root) if reader_format.name == FOLDER_FORMAT else []
     with workspace_lock(ws.root, "ingest", wait):
+        failed: list[EpisodeReport] = []
+        if reader_format.name != FOLDER_FORMAT:
+            raw_root, folders, failed = _convert_into_workspace(ws, raw_root, reader_format.name, topics)
         if ws.state_file.is_file():
             previous = Path(read_json(ws.state_file).get("raw_root", ""))
             if previous != raw_root:
                 logger.info("raw root changed from %s to %s; unchanged episodes stay cached", previous, raw_root)
         write_json_atomic(ws.state_file, WorkspaceState(raw_root, recipe).to_dict())
         logger.info("ingest: %d episode(s) from %s, task %s", len(folders), raw_root, recipe.task.name)
-        return run_episodes(ws, folders, INGEST_STAGES, recipe, RunOptions(), jobs, on_episode_done, on_stage)
+        report = run_episodes(ws, folders, INGEST_STAGES, recipe, RunOptions(), jobs, on_episode_done, on_stage)
+        for episode in failed:
+            if on_episode_done:
+                on_episode_done(episode)
+        report.episodes = sorted(report.episodes + failed, key=lambda e: e.episode)
+        return report
+
+
+CONVERTED_DIR = "converted"
+
+
+def converted_root(ws: Workspace, source: Path, fmt: str) -> Path:
+    """Where recordings of `source` are converted: one folder per input, named by format and path."""
+    import hashlib
+
+    digest = hashlib.sha256(str(source).encode()).hexdigest()[:10]
+    return ws.root / CONVERTED_DIR / f"{fmt}-{source.stem}-{digest}"
+
+
+def _convert_into_workspace(ws: Workspace, source: Path, fmt: str, topics: dict[str, str] | None
+                            ) -> tuple[Path, list[Path], list[EpisodeReport]]:
+    """Convert `source`'s recordings into the workspace; (raw root, episode folders, failed episodes)."""
+    from ved_data.pipeline import StageOutcome
+    from ved_data.pipeline import _record_failure as record_failure  # the same failure file a stage writes
+    from ved_data.readers.convert import convert_input
+
+    root = converted_root(ws, source, fmt)
+    result = convert_input(source, root, fmt, topics, prune=True)
+    failed = []
+    for name, reason in result.failures:
+        record_failure(ws, name, stage_by_name("ingest"), "unconvertible", reason)
+        failed.append(EpisodeReport(name, [StageOutcome("ingest", "failed", reason=reason)]))
+    logger.info("%s: %d recording(s) converted, %d unchanged, %d failed", source, len(result.converted),
+                len(result.current), len(result.failures))
+    return root, result.folders, failed
+
+
+def count_episodes(raw_root: Path, fmt: str | None = None) -> int:
+    """How many episodes `ingest` will run over `raw_root` (for its progress bar)."""
+    from ved_data.readers import resolve_format
+
+    return len(resolve_format(Path(raw_root), fmt).sources(Path(raw_root)))
 
 
 def raw_episode_folders(ws: Workspace, state: WorkspaceState) -> list[Path]:

@@ -23,6 +23,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from ved_data.errors import VedError
+from ved_data_cli.input_options import FormatOpt, TopicOpt, parse_topics
 from ved_data.workspace import DEFAULT_WORKSPACE, describe_os_error
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_PARTIAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
@@ -108,14 +109,16 @@ def ingest(
     jobs: int = JobsOpt,
     overrides: Optional[list[str]] = SetOpt,
     wait: bool = WaitOpt,
+    fmt: Optional[str] = FormatOpt,
+    topics: Optional[list[str]] = TopicOpt,
 ) -> None:
     """Validate raw captures and run ingest → hands → masks → frames → actions for every episode."""
     from ved_data import api
-    from ved_data.capture import discover_episodes
 
-    total = len(discover_episodes(raw))
+    total = api.count_episodes(raw, fmt)
     with _episode_progress(total, "ingest") as (advance, stage_started):
-        report = api.ingest(raw, task, workspace, overrides, _jobs(jobs), advance, stage_started, wait=wait)
+        report = api.ingest(raw, task, workspace, overrides, _jobs(jobs), advance, stage_started, wait=wait,
+                            fmt=fmt, topics=parse_topics(topics))
     _print_run_summary(report)
     ok = sum(1 for e in report.episodes if e.failed is None)
     out.print(f"ingested {ok}/{len(report.episodes)} episode(s) into {workspace}")
@@ -203,7 +206,7 @@ def clean(
 
 
 # Commands that live in their own modules; each defines `register(app)` (kept small and separate).
-COMMAND_MODULES = ("bench_cmd", "view_cmd", "push_cmd", "augment_cmd", "diagnose_cmd")
+COMMAND_MODULES = ("bench_cmd", "view_cmd", "push_cmd", "augment_cmd", "diagnose_cmd", "convert_cmd")
 
 
 def _register_command_modules() -> None:

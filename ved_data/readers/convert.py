@@ -14,6 +14,7 @@ import json
 import logging
 import os
 import shutil
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -98,3 +99,63 @@ def write_episode(reader: CaptureReader, folder: Path, stamp: dict | None = None
         shutil.rmtree(tmp, ignore_errors=True)
     logger.info("%s: %d frames from %s", reader.name, len(timestamps), reader.source)
     return len(timestamps)
+
+
+@dataclass
+class ConversionReport:
+    """What converting one input did: episode folders written or found current, and the failures."""
+
+    folders: list[Path] = field(default_factory=list)
+    converted: list[str] = field(default_factory=list)
+    current: list[str] = field(default_factory=list)
+    failures: list[tuple[str, str]] = field(default_factory=list)  # (episode, reason)
+
+
+def convert_input(
+    source: Path,
+    destination: Path,
+    fmt: str | None = None,
+    topics: dict[str, str] | None = None,
+    prune: bool = False,
+) -> ConversionReport:
+    """Convert every recording under `source` into one episode folder each under `destination`.
+
+    A recording that cannot be read fails alone (its reason in the report, no folder left for
+    it, an earlier conversion of it removed); the others are converted. With `prune`, episode
+    folders that this converter wrote for recordings no longer in `source` are removed (the
+    workspace's own converted root, not a user's folder).
+    """
+    from ved_data.readers import open_reader, resolve_format
+
+    source = Path(os.path.abspath(source))
+    reader_format = resolve_format(source, fmt)
+    destination.mkdir(parents=True, exist_ok=True)
+    report = ConversionReport()
+    sources = reader_format.sources(source)
+    if not sources:
+        raise CaptureError(f"no {reader_format.name} recordings found", path=source)
+    names = [Path(s).stem if Path(s).is_file() else Path(s).name for s in sources]
+    if len(set(names)) != len(names):
+        raise CaptureError(f"two recordings would become the same episode name ({sorted(names)})", path=source)
+    for recording, name in zip(sources, names):
+        folder = destination / name
+        stamp = source_stamp(recording, reader_format.name)
+        if is_current(folder, stamp):
+            report.current.append(name)
+            report.folders.append(folder)
+            continue
+        try:
+            write_episode(open_reader(Path(recording), reader_format, topics), folder, stamp)
+        except CaptureError as error:
+            logger.warning("%s: cannot be converted: %s", name, error)
+            report.failures.append((name, str(error)))
+            if (folder / SOURCE_STAMP).is_file():  # an earlier conversion of what is now a bad recording
+                shutil.rmtree(folder)
+            continue
+        report.converted.append(name)
+        report.folders.append(folder)
+    if prune:
+        for stale in (p for p in destination.iterdir() if p.is_dir() and p.name not in names and (p / SOURCE_STAMP).is_file()):
+            logger.info("removing %s: its recording is no longer in %s", stale.name, source)
+            shutil.rmtree(stale)
+    return report
