@@ -24,6 +24,7 @@ import logging
 import shutil
 import subprocess
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
@@ -134,6 +135,22 @@ def load_calibration(path: Path) -> dict:
                        f"{CALIBRATION_FILE} beside it", path=path)
 
 
+@contextmanager
+def _ffmpeg_log() -> Iterator[list[tuple[int, str, str]]]:
+    """(level, source, message) of what FFmpeg logs at ERROR or worse meanwhile (PyAV passes none on by default)."""
+    import av.logging
+
+    previous, skipped = av.logging.get_level(), av.logging.get_skip_repeated()
+    av.logging.set_level(av.logging.ERROR)
+    av.logging.set_skip_repeated(False)  # else a second truncated file's message is swallowed as a repeat
+    try:
+        with av.logging.Capture() as captured:
+            yield captured
+    finally:
+        av.logging.set_level(previous)
+        av.logging.set_skip_repeated(skipped)
+
+
 class AzureKinectReader:
     def __init__(self, source: Path, tolerance: float = DEFAULT_PAIR_TOLERANCE_S):
         import av
@@ -182,13 +199,20 @@ class AzureKinectReader:
         shape = (self.depth_intrinsics.height, self.depth_intrinsics.width)
         pairer = StreamPairer(self.tolerance)
         count = 0
-        with av.open(str(self.source)) as container:
-            streams = [container.streams[color_index], container.streams[depth_index]]
+        with _ffmpeg_log() as log, av.open(str(self.source)) as container:
+            # The IR track too: a recording cut inside its last IR frame is truncated as well.
+            raw_sizes = {s.index: 2 * s.codec_context.width * s.codec_context.height
+                         for s in container.streams.video if s.index != color_index}
             try:
-                for packet in container.demux(streams):
+                for packet in container.demux(list(container.streams.video)):
                     if packet.size == 0 or packet.pts is None:  # demuxer's flush packets
                         continue
                     stamp = float(packet.pts * packet.time_base)
+                    if packet.stream.index not in (color_index, depth_index):
+                        require(packet.size == raw_sizes[packet.stream.index],
+                                f"{packet.stream.metadata.get('title', 'video')} packet at {stamp:.6f} s has {packet.size} "
+                                f"bytes, expected {raw_sizes[packet.stream.index]} (truncated recording?)", self.source, count)
+                        continue
                     data = bytes(packet)
                     if packet.stream.index == color_index:
                         require(data.startswith(JPEG_START) and data.rstrip(b"\x00").endswith(JPEG_END),
@@ -208,6 +232,10 @@ class AzureKinectReader:
                         count += 1
             except av.error.FFmpegError as error:
                 raise CaptureError(f"recording cannot be read past frame {count} ({error})", path=self.source, frame=count) from None
+            # The demuxer drops a packet cut short by the end of the file and only logs it.
+            ended = [message for _, _, message in log if "ended prematurely" in message]
+            require(not ended, f"recording is truncated after frame {count - 1} (demuxer: "
+                    f"{ended[0].strip() if ended else ''})", self.source, count)
         unpaired = pairer.finish()
         if any(unpaired.values()):
             logger.warning("%s: %d colour and %d depth frame(s) had no partner within %.0f ms and were dropped",

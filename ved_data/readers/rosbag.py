@@ -254,10 +254,11 @@ class RosBagReader:
 
 def write_ros2_bag(reader, path: Path, color_topic: str = "/camera/color/image_raw",
                    depth_topic: str = "/camera/aligned_depth_to_color/image_raw",
-                   info_topic: str = "/camera/color/camera_info") -> int:
+                   info_topic: str | None = "/camera/color/camera_info") -> int:
     """Write any reader's frames as a ROS 2 bag (rgb8 colour, 16UC1 depth, CameraInfo), with rosbags' writer.
 
-    For exporting a capture to ROS tools, and for the round-trip tests. Returns the frame count.
+    For exporting a capture to ROS tools, and for the round-trip tests (`info_topic=None` writes
+    no CameraInfo: a bag without calibration). Returns the frame count.
     """
     from rosbags.rosbag2 import Writer
     from rosbags.typesys import Stores, get_typestore
@@ -274,7 +275,7 @@ def write_ros2_bag(reader, path: Path, color_topic: str = "/camera/color/image_r
     with Writer(Path(path), version=9) as writer:
         connections = {topic: writer.add_connection(topic, msgtype, typestore=store)
                        for topic, msgtype in ((color_topic, Image.__msgtype__), (depth_topic, Image.__msgtype__),
-                                              (info_topic, Info.__msgtype__))}
+                                              (info_topic, Info.__msgtype__)) if topic is not None}
         for frame in reader.frames():
             nanos = int(round(frame.timestamp * 1e9))
             header = Header(stamp=Time(sec=nanos // 10**9, nanosec=nanos % 10**9), frame_id="camera_color_optical_frame")
@@ -294,6 +295,8 @@ def write_ros2_bag(reader, path: Path, color_topic: str = "/camera/color/image_r
                                   binning_x=0, binning_y=0, roi=RoI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))),
             )
             for topic, message in messages:
+                if topic is None:
+                    continue
                 writer.write(connections[topic], nanos, store.serialize_cdr(message, message.__msgtype__))
             count += 1
     return count

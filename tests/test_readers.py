@@ -1,0 +1,282 @@
+"""Capture readers on real or SDK-written files: Azure Kinect (the real recording), ROS 2 (rosbags'
+own writer), RealSense (the SDK's own recorder), their errors, detection and streaming."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import EXAMPLE_RAW, TEST_DATA
+from ved_data.capture import CameraModel, open_episode, validate_frames
+from ved_data.errors import CaptureError
+from ved_data.geometry.registration import register_depth
+from ved_data.readers import FORMATS, detect_format, resolve_format
+from ved_data.readers.azure_kinect import AzureKinectReader, read_attachment
+from ved_data.readers.base import StreamPairer
+from ved_data.readers.convert import convert_input, write_episode
+from ved_data.readers.folder import FolderReader
+from ved_data.readers.realsense import RealSenseReader, write_recording
+from ved_data.readers.rosbag import RosBagReader, write_ros2_bag
+
+KINECT = TEST_DATA / "azure_kinect_mug"
+EXAMPLE_EPISODE = EXAMPLE_RAW / "episode_000"
+ROUND_TRIP_FRAMES = 4
+
+
+class FirstFrames:
+    """The first `n` frames of a reader (keeps the written test files small)."""
+
+    def __init__(self, reader, n: int):
+        self.reader, self.n = reader, n
+        self.source, self.name = reader.source, reader.name
+
+    def calibration(self):
+        return self.reader.calibration()
+
+    def frames(self):
+        return itertools.islice(self.reader.frames(), self.n)
+
+
+def example(n: int = ROUND_TRIP_FRAMES) -> FirstFrames:
+    return FirstFrames(FolderReader(EXAMPLE_EPISODE), n)
+
+
+def assert_same_frames(expected, actual) -> None:
+    want, got = list(expected.frames()), list(actual.frames())
+    assert len(got) == len(want)
+    for index, (a, b) in enumerate(zip(want, got)):
+        assert np.array_equal(a.rgb(), b.rgb()), f"colour of frame {index} differs"
+        assert np.array_equal(a.depth, b.depth), f"depth of frame {index} differs"
+        assert b.timestamp == pytest.approx(a.timestamp, abs=1e-6)
+    assert actual.calibration().camera == expected.calibration().camera
+    assert actual.calibration().depth_scale == expected.calibration().depth_scale
+
+
+# --- Azure Kinect: the real recording --------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def kinect() -> AzureKinectReader:
+    return AzureKinectReader(KINECT / "recording.mkv")
+
+
+@pytest.fixture(scope="module")
+def kinect_frame(kinect):
+    frames = list(kinect.frames())
+    assert len(frames) == 1  # the recording holds one capture
+    return frames[0]
+
+
+def test_kinect_calibration_is_the_attachment_and_its_intrinsics_follow_calibration_json(kinect) -> None:
+    calibration = json.loads((KINECT / "calibration.json").read_text())
+    assert read_attachment(KINECT / "recording.mkv") == calibration
+    color = next(c for c in calibration["CalibrationInformation"]["Cameras"] if c["Purpose"].endswith("PhotoVideo"))
+    cx, cy, fx, fy, k1, k2, k3, k4, k5, k6, _, _, p2, p1 = color["Intrinsics"]["ModelParameters"]
+    # 720p: the 4096x3072 sensor scaled to 1280x960, 120 rows cropped top and bottom, pixel centres at integers.
+    camera = kinect.calibration().camera
+    assert (camera.width, camera.height) == (1280, 720)
+    assert camera.fx == pytest.approx(fx * 1280) and camera.fy == pytest.approx(fy * 960)
+    assert camera.cx == pytest.approx(cx * 1280 - 0.5) and camera.cy == pytest.approx(cy * 960 - 120 - 0.5)
+    assert camera.distortion.coeffs == pytest.approx([k1, k2, p1, p2, k3, k4, k5, k6])
+    assert kinect.depth_intrinsics.fx == pytest.approx(504.6, abs=0.1)  # SOURCE.txt's derived value
+
+
+def _edge_offsets(depth: np.ndarray, rgb: np.ndarray) -> np.ndarray:
+    """Distance (px) from each depth discontinuity (> 5 cm between neighbours) to the nearest colour edge."""
+    z = depth.astype(np.float32)
+    valid = z > 0
+    jump = np.zeros_like(valid)
+    step_x = (np.abs(np.diff(z, axis=1)) > 50) & valid[:, 1:] & valid[:, :-1]
+    step_y = (np.abs(np.diff(z, axis=0)) > 50) & valid[1:] & valid[:-1]
+    jump[:, 1:] |= step_x
+    jump[:, :-1] |= step_x
+    jump[1:] |= step_y
+    jump[:-1] |= step_y
+    edges = cv2.Canny(cv2.GaussianBlur(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), (5, 5), 0), 30, 90)
+    distance = cv2.distanceTransform((edges == 0).astype(np.uint8), cv2.DIST_L2, 5)
+    return distance[jump]
+
+
+def test_kinect_registered_depth_edges_line_up_with_colour_edges(kinect, kinect_frame) -> None:
+    rgb = kinect_frame.rgb()
+    assert kinect_frame.depth.shape == rgb.shape[:2] == (720, 1280)
+    registered = _edge_offsets(kinect_frame.depth, rgb)
+    # The same depth moved without the depth -> colour extrinsics (only the lens models applied).
+    import av
+
+    with av.open(str(kinect.source)) as container:
+        packet = next(p for p in container.demux(container.streams[1]) if p.size)
+    raw = np.frombuffer(bytes(packet), ">u2").reshape(576, 640).astype(np.uint16)
+    assert np.median(raw[raw > 0]) == 1491  # SOURCE.txt: millimetres, median 1491
+    unmoved = _edge_offsets(register_depth(raw, kinect.depth_intrinsics, kinect.color_intrinsics, np.eye(4), 0.001,
+                                           kinect.depth_valid), rgb)
+    # Measured: median 1.0 px, 71 % within 2 px; without extrinsics 15 px, 9 %.
+    assert np.median(registered) <= 1.5
+    assert np.mean(registered <= 2) >= 0.6
+    assert np.median(unmoved) >= 5 * max(np.median(registered), 1.0)
+
+
+def test_kinect_converts_to_a_valid_episode_with_the_cameras_own_jpeg(tmp_path: Path, kinect, kinect_frame) -> None:
+    write_episode(kinect, tmp_path / "mug")
+    episode = open_episode(tmp_path / "mug")
+    validate_frames(episode)
+    assert episode.color_paths[0].read_bytes() == kinect_frame.color_jpeg
+    assert np.array_equal(episode.read_depth_m(0), kinect_frame.depth * np.float32(0.001))
+    assert episode.meta.model_extra["device_serial"] == "001514394512"
+
+
+def _copy_without_attachment(tmp_path: Path) -> Path:
+    target = tmp_path / "noattach" / "recording.mkv"
+    target.parent.mkdir()
+    subprocess.run(["ffmpeg", "-loglevel", "error", "-y", "-i", str(KINECT / "recording.mkv"), "-map", "0:0", "-map", "0:1",
+                    "-c", "copy", "-allow_raw_vfw", "1", str(target)], check=True, timeout=60)
+    return target
+
+
+def test_kinect_missing_calibration_is_one_clear_error_and_calibration_json_beside_it_is_used(tmp_path: Path) -> None:
+    recording = _copy_without_attachment(tmp_path)
+    with pytest.raises(CaptureError, match="missing calibration.*no calibration.json attachment") as error:
+        AzureKinectReader(recording)
+    assert str(recording) in str(error.value)
+    shutil.copy(KINECT / "calibration.json", recording.parent)
+    assert AzureKinectReader(recording).calibration().camera.fx == pytest.approx(611.795, abs=1e-3)
+
+
+@pytest.mark.parametrize("keep", [0.3, 0.75])  # cut inside the depth frame, inside the IR frame after it
+def test_kinect_truncated_recording_fails_with_no_partial_episode(tmp_path: Path, keep: float) -> None:
+    data = (KINECT / "recording.mkv").read_bytes()
+    cut = tmp_path / "in" / "cut.mkv"
+    cut.parent.mkdir()
+    cut.write_bytes(data[: int(len(data) * keep)])
+    report = convert_input(cut.parent, tmp_path / "out")
+    assert report.folders == [] and len(report.failures) == 1
+    assert "cut.mkv" in report.failures[0][1] and "truncated" in report.failures[0][1]
+    assert list((tmp_path / "out").iterdir()) == []
+
+
+# --- ROS 2: bags written with rosbags' own writer ------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def ros2_bag(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("ros2") / "example_bag"
+    assert write_ros2_bag(example(), path) == ROUND_TRIP_FRAMES
+    return path
+
+
+def test_ros2_round_trip_gives_identical_frames_intrinsics_and_timestamps(ros2_bag: Path, tmp_path: Path) -> None:
+    assert detect_format(ros2_bag) == "ros2"
+    reader = RosBagReader(ros2_bag)
+    assert reader.topics == {"color": "/camera/color/image_raw", "depth": "/camera/aligned_depth_to_color/image_raw",
+                             "info": "/camera/color/camera_info"}
+    assert_same_frames(example(), reader)
+    write_episode(reader, tmp_path / "back")  # and into the raw layout: the example's own frames again
+    assert_same_frames(example(), FolderReader(tmp_path / "back"))
+
+
+def test_ros2_topic_errors_name_the_bag_and_the_topics_it_has(ros2_bag: Path, tmp_path: Path) -> None:
+    with pytest.raises(CaptureError, match=r"topic '/nope' \(depth\) is not in the bag; its image topics are \[.*/camera/color/image_raw"):
+        RosBagReader(ros2_bag, {"depth": "/nope"})
+    stripped = tmp_path / "no_info"  # a bag without CameraInfo: the calibration is missing
+    write_ros2_bag(example(1), stripped, info_topic=None)
+    with pytest.raises(CaptureError, match="missing calibration: no CameraInfo topic beside the colour topic"):
+        RosBagReader(stripped)
+
+
+def test_ros2_truncated_bag_fails_with_one_clear_error(ros2_bag: Path, tmp_path: Path) -> None:
+    cut = tmp_path / "cut_bag"
+    shutil.copytree(ros2_bag, cut)
+    database = next(cut.glob("*.db3"))
+    database.write_bytes(database.read_bytes()[: database.stat().st_size // 2])
+    with pytest.raises(CaptureError) as error:
+        list(RosBagReader(cut).frames())
+    assert "cut_bag" in str(error.value)
+
+
+# --- RealSense: files the SDK's own recorder writes ----------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def realsense_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("realsense") / "example.db3"  # pyrealsense2 2.59 records .db3 only
+    assert write_recording(example(), path) == ROUND_TRIP_FRAMES
+    return path
+
+
+def test_realsense_round_trip_through_the_sdk_gives_identical_frames(realsense_file: Path) -> None:
+    assert detect_format(realsense_file) == "realsense"
+    reader = RealSenseReader(realsense_file)
+    assert not reader.needs_align  # recorded registered: passed through, rs.align would re-splat it
+    assert_same_frames(example(), reader)
+    assert reader.calibration().extra["dropped_frames"] == {"color": 0, "depth": 0}
+
+
+def test_realsense_depth_in_another_geometry_is_aligned_by_the_sdk(tmp_path: Path) -> None:
+    color = example(2).calibration().camera
+    half = CameraModel(width=color.width // 2, height=color.height // 2, fx=color.fx / 2, fy=color.fy / 2,
+                       cx=(color.cx + 0.5) / 2 - 0.5, cy=(color.cy + 0.5) / 2 - 0.5)
+    plane_mm = 800
+    path = tmp_path / "half_depth.db3"
+    write_recording(example(2), path, depth_camera=half,
+                    depth_of=lambda frame: np.full((half.height, half.width), plane_mm, np.uint16))
+    reader = RealSenseReader(path)
+    assert reader.needs_align
+    frames = list(reader.frames())
+    assert len(frames) == 2
+    depth = frames[0].depth
+    assert depth.shape == (color.height, color.width)
+    assert np.mean(depth > 0) > 0.95 and set(np.unique(depth[depth > 0])) == {plane_mm}
+
+
+def test_realsense_truncated_file_fails_with_one_clear_error(realsense_file: Path, tmp_path: Path) -> None:
+    cut = tmp_path / "cut.db3"
+    cut.write_bytes(realsense_file.read_bytes()[: realsense_file.stat().st_size // 3])
+    with pytest.raises(CaptureError) as error:
+        list(RealSenseReader(cut).frames())
+    assert "cut.db3" in str(error.value)
+
+
+# --- shared pieces ----------------------------------------------------------------------------------------
+
+
+def test_pairer_pairs_within_tolerance_drops_orphans_and_holds_only_the_skew() -> None:
+    pairer = StreamPairer(tolerance=0.010)
+    messages = []
+    for i in range(200):
+        t = i / 30
+        if i != 50:
+            messages.append(("color", t, f"c{i}"))
+        if i != 120:
+            messages.append(("depth", t + 0.004, f"d{i}"))  # depth 4 ms late
+    pairs, longest_wait = [], 0
+    for kind, stamp, payload in sorted(messages, key=lambda m: m[1]):
+        pair = pairer.push(kind, stamp, payload)
+        longest_wait = max(longest_wait, *(len(q) for q in pairer.waiting.values()))
+        if pair is not None:
+            pairs.append(pair)
+    assert pairer.finish() == {"color": 1, "depth": 1}
+    assert len(pairs) == 198 and all(c[1:] == d[1:] for _, c, d in pairs)
+    assert longest_wait <= 2  # an orphan waits until the next message of its own stream passes it, never longer
+
+
+def test_detection_and_format_errors(tmp_path: Path, ros2_bag: Path) -> None:
+    assert detect_format(EXAMPLE_RAW) == "folder"
+    assert detect_format(KINECT) == "azure-kinect"
+    assert set(FORMATS) >= {"folder", "azure-kinect", "ros2", "ros1", "realsense"}
+    with pytest.raises(CaptureError, match="no readable recordings found"):
+        detect_format(tmp_path)
+    with pytest.raises(CaptureError, match="unknown format 'kinect'"):
+        resolve_format(tmp_path, "kinect")
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    shutil.copy(KINECT / "recording.mkv", mixed)
+    shutil.copytree(ros2_bag, mixed / "bag")
+    with pytest.raises(CaptureError, match=r"several formats \(azure-kinect, ros2\): choose one with --format"):
+        detect_format(mixed)
