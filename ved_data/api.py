@@ -404,6 +404,11 @@ def status(workspace: Path, options: RunOptions | None = None) -> list[StatusRow
                 rows.append(StatusRow(name, stage.name, "stale", "inputs or parameters changed since the last run", folder_size(root)))
             else:
                 rows.append(StatusRow(name, stage.name, "missing", "", 0))
+    listed = {folder.name for folder in folders}
+    for name in ws.episode_names():  # recordings that could not be converted have no folder in the raw root
+        failure = ws.failure_file(name, "ingest")
+        if name not in listed and failure.is_file() and read_json(failure).get("key") == "unconvertible":
+            rows.append(StatusRow(name, "ingest", "failed", read_json(failure).get("reason", ""), 0))
     return rows
 
 
