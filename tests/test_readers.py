@@ -280,3 +280,28 @@ def test_detection_and_format_errors(tmp_path: Path, ros2_bag: Path) -> None:
     shutil.copytree(ros2_bag, mixed / "bag")
     with pytest.raises(CaptureError, match=r"several formats \(azure-kinect, ros2\): choose one with --format"):
         detect_format(mixed)
+
+
+# --- RISE / RH20T layout ---------------------------------------------------------------------------------
+
+
+def test_rise_layout_round_trip_and_its_errors(tmp_path: Path) -> None:
+    from ved_data.readers.rise import RiseReader, write_episode as write_rise
+
+    task = tmp_path / "collect_cups"
+    episode = write_rise(example(), task, "scene_0001", "750612070851")
+    assert detect_format(task) == "rise"
+    [source] = resolve_format(task, None).sources(task)
+    reader = RiseReader(source)
+    assert reader.name == "scene_0001"
+    assert_same_frames(example(), reader)
+    # RISE cuts an episode at its metadata's finish_time (milliseconds, like the frame names).
+    stamps = sorted(int(p.stem) for p in (source / "color").iterdir())
+    (episode / "metadata.json").write_text(json.dumps({"finish_time": stamps[1]}))
+    assert len(list(RiseReader(source).frames())) == 2
+    (source / "depth" / f"{stamps[0]}.png").unlink()
+    with pytest.raises(CaptureError, match=f"depth frame {stamps[0]}.png is missing"):
+        RiseReader(source)
+    (episode / "timestamp.txt").write_text("42\n")
+    with pytest.raises(CaptureError, match="missing calibration: .*42/intrinsics.npy does not exist"):
+        RiseReader(source)

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Callable
 
 from ved_data.errors import CaptureError
-from ved_data.readers import azure_kinect, folder, realsense, rosbag
+from ved_data.readers import azure_kinect, folder, realsense, rise, rosbag
 from ved_data.readers.base import CaptureReader
 
 
@@ -32,6 +32,7 @@ FORMATS: dict[str, ReaderFormat] = {
         ReaderFormat(folder.FORMAT, folder.detect, folder.sources, folder.open_reader),
         ReaderFormat(realsense.FORMAT, realsense.detect, realsense.sources, realsense.open_reader),
         ReaderFormat(azure_kinect.FORMAT, azure_kinect.detect, azure_kinect.sources, azure_kinect.open_reader),
+        ReaderFormat(rise.FORMAT, rise.detect, rise.sources, rise.open_reader),
         ReaderFormat(rosbag.FORMAT_ROS2, rosbag.detect_ros2, rosbag.sources_ros2, rosbag.RosBagReader, takes_topics=True),
         ReaderFormat(rosbag.FORMAT_ROS1, rosbag.detect_ros1, rosbag.sources_ros1, rosbag.RosBagReader, takes_topics=True),
     )

@@ -1,0 +1,151 @@
+"""The RISE / RH20T layout, as RISE's `dataset/realworld.py` reads it.
+
+```
+<task>/calib/<calib timestamp>/intrinsics.npy   # {serial: 3x3 or 3x4 K}, a pickled dict
+<task>/calib/<calib timestamp>/extrinsics.npy   # {serial: 4x4}, kept as provenance only
+<task>/train/<episode>/timestamp.txt            # which calib timestamp this episode uses
+<task>/train/<episode>/metadata.json            # optional; frames after `finish_time` are cut, as RISE does
+<task>/train/<episode>/cam_<serial>/color/<ms>.png
+<task>/train/<episode>/cam_<serial>/depth/<ms>.png   # uint16, registered to colour
+```
+
+Quirks: frame files are named by their capture time in milliseconds (the timestamps);
+depth is millimetres, except for serials starting with `f` (RealSense L515), whose depth is
+in quarter millimetres (RISE's `scale = 4000`). RISE reads no distortion (the images are the
+RealSense's rectified streams). The calibration files are pickled NumPy dicts and are loaded
+with `allow_pickle=True` as RISE loads them: read only recordings you trust. An episode with
+several cameras becomes one episode per camera (`<episode>_cam_<serial>`); fusing them is not
+done here.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from ved_data.capture import CameraModel, read_color, read_depth_raw
+from ved_data.errors import CaptureError
+from ved_data.readers.base import Frame, StreamCalibration, require
+
+FORMAT = "rise"
+CAMERA_PREFIX = "cam_"
+SPLITS = ("train", "val", "all")
+L515_DEPTH_SCALE_M, DEPTH_SCALE_M = 0.00025, 0.001
+
+
+def _cameras(episode: Path) -> list[Path]:
+    return sorted(p for p in episode.iterdir() if p.is_dir() and p.name.startswith(CAMERA_PREFIX) and (p / "color").is_dir())
+
+
+def _is_episode(path: Path) -> bool:
+    return path.is_dir() and (path / "timestamp.txt").is_file() and bool(_cameras(path))
+
+
+def _episodes(path: Path) -> list[Path]:
+    path = Path(path)
+    if _is_episode(path):
+        return [path]
+    found = [e for split in SPLITS if (path / split).is_dir() for e in sorted((path / split).iterdir()) if _is_episode(e)]
+    return found or ([e for e in sorted(path.iterdir()) if _is_episode(e)] if path.is_dir() else [])
+
+
+def detect(path: Path) -> bool:
+    return bool(_episodes(Path(path)))
+
+
+def sources(path: Path) -> list[Path]:
+    """One source per (episode, camera): `<episode>/cam_<serial>`."""
+    return [camera for episode in _episodes(Path(path)) for camera in _cameras(episode)]
+
+
+def _calib_root(episode: Path) -> Path:
+    for candidate in (episode.parent.parent / "calib", episode.parent / "calib"):
+        if candidate.is_dir():
+            return candidate
+    raise CaptureError("missing calibration: no calib/ folder beside the episodes", path=episode)
+
+
+def _frame_files(folder: Path) -> dict[int, Path]:
+    return {int(p.stem): p for p in folder.iterdir() if p.suffix.lower() == ".png" and p.stem.isdigit()} if folder.is_dir() else {}
+
+
+class RiseReader:
+    def __init__(self, source: Path):
+        self.source = Path(source)  # <episode>/cam_<serial>
+        episode = self.source.parent
+        self.serial = self.source.name.removeprefix(CAMERA_PREFIX)
+        self.name = f"{episode.name}_{self.source.name}" if len(_cameras(episode)) > 1 else episode.name
+        stamp = (episode / "timestamp.txt").read_text().strip()
+        calib = _calib_root(episode) / stamp
+        intrinsics_file = calib / "intrinsics.npy"
+        require(intrinsics_file.is_file(), f"missing calibration: {intrinsics_file} does not exist "
+                f"(timestamp.txt names calib {stamp!r})", episode)
+        try:
+            table = np.load(intrinsics_file, allow_pickle=True).item()
+        except (OSError, ValueError) as error:
+            raise CaptureError(f"calibration cannot be read ({error})", path=intrinsics_file) from None
+        require(self.serial in table, f"missing calibration: no intrinsics for camera {self.serial} "
+                f"(it has {sorted(table)})", intrinsics_file)
+        self.K = np.asarray(table[self.serial], dtype=np.float64)[:3, :3]
+        extrinsics_file = calib / "extrinsics.npy"
+        self.extrinsics = None
+        if extrinsics_file.is_file():
+            value = np.load(extrinsics_file, allow_pickle=True).item().get(self.serial)
+            self.extrinsics = None if value is None else np.asarray(value, dtype=np.float64).reshape(4, 4).tolist()
+        colors, depths = _frame_files(self.source / "color"), _frame_files(self.source / "depth")
+        finish = None
+        if (episode / "metadata.json").is_file():
+            finish = json.loads((episode / "metadata.json").read_text()).get("finish_time")
+        self.stamps = sorted(t for t in colors if finish is None or t <= finish)
+        require(bool(self.stamps), "no colour frames", self.source / "color")
+        for stamp_ms in self.stamps:
+            require(stamp_ms in depths, f"depth frame {stamp_ms}.png is missing (colour has it)", self.source / "depth")
+        self.colors, self.depths = colors, depths
+        first = read_color(colors[self.stamps[0]], 0)
+        self.size = first.shape[1], first.shape[0]
+
+    def calibration(self) -> StreamCalibration:
+        K = self.K
+        camera = CameraModel(width=self.size[0], height=self.size[1], fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2])
+        seconds = (self.stamps[-1] - self.stamps[0]) / 1000.0
+        fps = round((len(self.stamps) - 1) / seconds, 3) if seconds > 0 else 30.0
+        scale = L515_DEPTH_SCALE_M if self.serial.startswith("f") else DEPTH_SCALE_M
+        extra = {"source_format": FORMAT, "camera_serial": self.serial}
+        if self.extrinsics is not None:
+            extra["rise_calib_extrinsics"] = self.extrinsics
+        return StreamCalibration(camera, scale, fps, extra)
+
+    def frames(self) -> Iterator[Frame]:
+        first = self.stamps[0]
+        for index, stamp_ms in enumerate(self.stamps):
+            yield Frame(timestamp=(stamp_ms - first) / 1000.0, depth=read_depth_raw(self.depths[stamp_ms], index),
+                        color=read_color(self.colors[stamp_ms], index))
+
+
+open_reader = RiseReader
+
+
+def write_episode(reader, task_root: Path, episode: str, serial: str, calib_stamp: str = "1700000000000") -> Path:
+    """Write any reader's frames in the RISE layout (for RISE users and for the round-trip tests)."""
+    import cv2
+
+    calibration = reader.calibration()
+    cam = calibration.camera
+    calib = task_root / "calib" / calib_stamp
+    calib.mkdir(parents=True, exist_ok=True)
+    K = np.array([[cam.fx, 0, cam.cx], [0, cam.fy, cam.cy], [0, 0, 1]])
+    np.save(calib / "intrinsics.npy", np.array({serial: K}, dtype=object), allow_pickle=True)
+    folder = task_root / "train" / episode
+    camera = folder / f"{CAMERA_PREFIX}{serial}"
+    (camera / "color").mkdir(parents=True)
+    (camera / "depth").mkdir()
+    (folder / "timestamp.txt").write_text(calib_stamp + "\n")
+    start_ms = 1_700_000_000_000
+    for frame in reader.frames():
+        name = f"{start_ms + int(round(frame.timestamp * 1000))}.png"
+        cv2.imwrite(str(camera / "color" / name), cv2.cvtColor(frame.rgb(), cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(camera / "depth" / name), frame.depth)
+    return folder
