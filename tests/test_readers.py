@@ -23,7 +23,7 @@ from ved_data.readers.base import StreamPairer
 from ved_data.readers.convert import convert_input, write_episode
 from ved_data.readers.folder import FolderReader
 from ved_data.readers.realsense import RealSenseReader, write_recording
-from ved_data.readers.rosbag import RosBagReader, write_ros2_bag
+from ved_data.readers.rosbag import RosBagReader, write_bag
 
 KINECT = TEST_DATA / "azure_kinect_mug"
 EXAMPLE_EPISODE = EXAMPLE_RAW / "episode_000"
@@ -167,7 +167,7 @@ def test_kinect_truncated_recording_fails_with_no_partial_episode(tmp_path: Path
 @pytest.fixture(scope="module")
 def ros2_bag(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("ros2") / "example_bag"
-    assert write_ros2_bag(example(), path) == ROUND_TRIP_FRAMES
+    assert write_bag(example(), path) == ROUND_TRIP_FRAMES
     return path
 
 
@@ -181,11 +181,20 @@ def test_ros2_round_trip_gives_identical_frames_intrinsics_and_timestamps(ros2_b
     assert_same_frames(example(), FolderReader(tmp_path / "back"))
 
 
+def test_ros1_bag_round_trip(tmp_path: Path) -> None:
+    bag = tmp_path / "example.bag"
+    write_bag(example(), bag, ros=1)
+    assert detect_format(bag) == "ros1"
+    reader = RosBagReader(bag)
+    assert reader.calibration().extra["source_format"] == "ros1"
+    assert_same_frames(example(), reader)
+
+
 def test_ros2_topic_errors_name_the_bag_and_the_topics_it_has(ros2_bag: Path, tmp_path: Path) -> None:
     with pytest.raises(CaptureError, match=r"topic '/nope' \(depth\) is not in the bag; its image topics are \[.*/camera/color/image_raw"):
         RosBagReader(ros2_bag, {"depth": "/nope"})
     stripped = tmp_path / "no_info"  # a bag without CameraInfo: the calibration is missing
-    write_ros2_bag(example(1), stripped, info_topic=None)
+    write_bag(example(1), stripped, info_topic=None)
     with pytest.raises(CaptureError, match="missing calibration: no CameraInfo topic beside the colour topic"):
         RosBagReader(stripped)
 

@@ -11,7 +11,7 @@ from conftest import EXAMPLE_RAW, TEST_DATA
 from test_readers import FirstFrames
 from ved_data import api
 from ved_data.readers.folder import FolderReader
-from ved_data.readers.rosbag import write_ros2_bag
+from ved_data.readers.rosbag import write_bag
 
 CLI = str(Path(sys.executable).with_name("ved-data"))
 INGEST_FRAMES = 6
@@ -19,8 +19,8 @@ INGEST_FRAMES = 6
 
 def test_ingest_of_ros2_bags_converts_them_and_a_truncated_bag_fails_alone(tmp_path: Path) -> None:
     bags = tmp_path / "bags"
-    write_ros2_bag(FirstFrames(FolderReader(EXAMPLE_RAW / "episode_000"), INGEST_FRAMES), bags / "good")
-    write_ros2_bag(FirstFrames(FolderReader(EXAMPLE_RAW / "episode_001"), INGEST_FRAMES), bags / "bad")
+    write_bag(FirstFrames(FolderReader(EXAMPLE_RAW / "episode_000"), INGEST_FRAMES), bags / "good")
+    write_bag(FirstFrames(FolderReader(EXAMPLE_RAW / "episode_001"), INGEST_FRAMES), bags / "bad")
     database = next((bags / "bad").glob("*.db3"))
     database.write_bytes(database.read_bytes()[: database.stat().st_size // 2])
     workspace = tmp_path / "ws"

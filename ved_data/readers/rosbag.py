@@ -252,33 +252,50 @@ class RosBagReader:
                            self.source, unpaired["color"], unpaired["depth"], self.tolerance * 1000)
 
 
-def write_ros2_bag(reader, path: Path, color_topic: str = "/camera/color/image_raw",
-                   depth_topic: str = "/camera/aligned_depth_to_color/image_raw",
-                   info_topic: str | None = "/camera/color/camera_info") -> int:
-    """Write any reader's frames as a ROS 2 bag (rgb8 colour, 16UC1 depth, CameraInfo), with rosbags' writer.
+def write_bag(reader, path: Path, ros: int = 2, color_topic: str = "/camera/color/image_raw",
+              depth_topic: str = "/camera/aligned_depth_to_color/image_raw",
+              info_topic: str | None = "/camera/color/camera_info") -> int:
+    """Write any reader's frames as a ROS 2 bag folder or a ROS 1 `.bag` (`ros`), with rosbags' own writers.
 
-    For exporting a capture to ROS tools, and for the round-trip tests (`info_topic=None` writes
-    no CameraInfo: a bag without calibration). Returns the frame count.
+    rgb8 colour, 16UC1 depth and CameraInfo per frame. For exporting a capture to ROS tools, and
+    for the round-trip tests (`info_topic=None` writes no CameraInfo: a bag without calibration).
+    Returns the frame count.
     """
-    from rosbags.rosbag2 import Writer
     from rosbags.typesys import Stores, get_typestore
 
-    store = get_typestore(Stores.ROS2_HUMBLE)
+    if ros == 2:
+        from rosbags.rosbag2 import Writer
+
+        store = get_typestore(Stores.ROS2_HUMBLE)
+        open_writer, serialize = (lambda: Writer(Path(path), version=9)), store.serialize_cdr
+    else:
+        from rosbags.rosbag1 import Writer
+
+        store = get_typestore(Stores.ROS1_NOETIC)
+        open_writer, serialize = (lambda: Writer(Path(path))), store.serialize_ros1
     types = store.types
     Header, Time = types["std_msgs/msg/Header"], types["builtin_interfaces/msg/Time"]
     Image, Info = types["sensor_msgs/msg/Image"], types["sensor_msgs/msg/CameraInfo"]
     RoI = types["sensor_msgs/msg/RegionOfInterest"]
-    calibration = reader.calibration()
-    cam = calibration.camera
+    cam = reader.calibration().camera
     coeffs = list(cam.distortion.coeffs) if cam.distortion else [0.0] * 5
+    lens = {  # CameraInfo's matrices; ROS 1 spells them in capitals
+        "d": np.asarray(coeffs, dtype=np.float64),
+        "k": np.asarray([cam.fx, 0, cam.cx, 0, cam.fy, cam.cy, 0, 0, 1], dtype=np.float64),
+        "r": np.eye(3).reshape(-1),
+        "p": np.asarray([cam.fx, 0, cam.cx, 0, 0, cam.fy, cam.cy, 0, 0, 0, 1, 0], dtype=np.float64),
+    }
+    lens = lens if ros == 2 else {key.upper(): value for key, value in lens.items()}
     count = 0
-    with Writer(Path(path), version=9) as writer:
+    with open_writer() as writer:
         connections = {topic: writer.add_connection(topic, msgtype, typestore=store)
                        for topic, msgtype in ((color_topic, Image.__msgtype__), (depth_topic, Image.__msgtype__),
                                               (info_topic, Info.__msgtype__)) if topic is not None}
         for frame in reader.frames():
             nanos = int(round(frame.timestamp * 1e9))
-            header = Header(stamp=Time(sec=nanos // 10**9, nanosec=nanos % 10**9), frame_id="camera_color_optical_frame")
+            stamp = Time(sec=nanos // 10**9, nanosec=nanos % 10**9)
+            fields = {"stamp": stamp, "frame_id": "camera_color_optical_frame"} | ({"seq": count} if ros == 1 else {})
+            header = Header(**fields)
             rgb = np.ascontiguousarray(frame.rgb())
             depth = np.ascontiguousarray(frame.depth.astype("<u2"))
             messages = (
@@ -288,15 +305,11 @@ def write_ros2_bag(reader, path: Path, color_topic: str = "/camera/color/image_r
                                     step=cam.width * 2, data=depth.reshape(-1).view(np.uint8))),
                 (info_topic, Info(header=header, height=cam.height, width=cam.width,
                                   distortion_model="rational_polynomial" if len(coeffs) > 5 else "plumb_bob",
-                                  d=np.asarray(coeffs, dtype=np.float64),
-                                  k=np.asarray([cam.fx, 0, cam.cx, 0, cam.fy, cam.cy, 0, 0, 1], dtype=np.float64),
-                                  r=np.eye(3).reshape(-1), p=np.asarray([cam.fx, 0, cam.cx, 0, 0, cam.fy, cam.cy, 0, 0, 0, 1, 0],
-                                                                        dtype=np.float64),
-                                  binning_x=0, binning_y=0, roi=RoI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))),
+                                  binning_x=0, binning_y=0, roi=RoI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+                                  **lens)),
             )
             for topic, message in messages:
-                if topic is None:
-                    continue
-                writer.write(connections[topic], nanos, store.serialize_cdr(message, message.__msgtype__))
+                if topic is not None:
+                    writer.write(connections[topic], nanos, serialize(message, message.__msgtype__))
             count += 1
     return count
