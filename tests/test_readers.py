@@ -314,3 +314,17 @@ def test_rise_layout_round_trip_and_its_errors(tmp_path: Path) -> None:
     (episode / "timestamp.txt").write_text("42\n")
     with pytest.raises(CaptureError, match="missing calibration: .*42/intrinsics.npy does not exist"):
         RiseReader(source)
+
+
+def test_vectorised_projection_equals_opencvs_for_the_kinect_lens(kinect) -> None:
+    from ved_data.geometry.camera import project_points
+    from ved_data.geometry.registration import project_with_distortion
+
+    rng = np.random.default_rng(0)
+    points = np.column_stack([rng.uniform(-1, 1, (5000, 2)), rng.uniform(0.3, 3.0, 5000)])
+    points[0, 2] = -1.0  # behind the camera: no projection
+    for camera in (kinect.color_intrinsics, kinect.depth_intrinsics):
+        ours, _ = project_with_distortion(points, camera)
+        opencv, _ = project_points(points, camera)
+        assert np.isnan(ours[0]).all()
+        np.testing.assert_allclose(ours[1:], opencv[1:], atol=1e-6)

@@ -46,7 +46,7 @@ def register_depth(
     keep = depth > 0 if valid is None else (depth > 0) & valid
     points = deproject_depth(z, depth_camera)[keep]
     moved = points @ T_color_depth[:3, :3].T + T_color_depth[:3, 3]
-    uv, z_color = project_points(moved, color_camera)
+    uv, z_color = project_with_distortion(moved, color_camera)
     ok = np.isfinite(uv).all(axis=1) & (z_color > 0)
     uv, z_color = uv[ok], z_color[ok]
     base_u = np.floor(uv[:, 0]).astype(np.int64)  # the 2×2 pixel centres (integers) around the landing point
@@ -58,13 +58,38 @@ def register_depth(
         inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
         pixels.append(v[inside] * width + u[inside])
         depths.append(z_color[inside])
-    pixel = np.concatenate(pixels)
-    value = np.concatenate(depths)
-    order = np.lexsort((value, pixel))  # by pixel, nearest first
-    pixel, value = pixel[order], value[order]
-    first = np.ones(pixel.size, dtype=bool)
-    first[1:] = pixel[1:] != pixel[:-1]
+    nearest = np.full(height * width, np.inf)
+    np.minimum.at(nearest, np.concatenate(pixels), np.concatenate(depths))  # the z-buffer
+    hit = np.isfinite(nearest)
     out = np.zeros(height * width, dtype=np.uint16)
-    raw = np.rint(value[first] / depth_scale)
-    out[pixel[first]] = np.clip(raw, 1, np.iinfo(np.uint16).max).astype(np.uint16)
+    out[hit] = np.clip(np.rint(nearest[hit] / depth_scale), 1, np.iinfo(np.uint16).max).astype(np.uint16)
     return out.reshape(height, width)
+
+
+#: OpenCV's distortion terms the vectorised projection below evaluates (k1, k2, p1, p2[, k3[, k4, k5, k6]]).
+VECTORISED_DISTORTION_TERMS = 8
+
+
+def project_with_distortion(points: np.ndarray, camera: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """`project_points`, with OpenCV's rational lens model evaluated in NumPy for up to 8 coefficients.
+
+    `cv2.projectPoints` also evaluates its derivatives and costs about 2 µs a point: 0.6 s for
+    one Azure Kinect depth frame. The same polynomial (OpenCV's documented formula, checked
+    against `cv2.projectPoints` in the tests) over arrays is ~10x faster. Longer coefficient
+    vectors (thin prism, tilt) go to OpenCV.
+    """
+    coeffs = camera.distortion
+    if coeffs is None or len(coeffs) > VECTORISED_DISTORTION_TERMS:
+        return project_points(points, camera)
+    k1, k2, p1, p2, k3, k4, k5, k6 = (tuple(coeffs) + (0.0,) * VECTORISED_DISTORTION_TERMS)[:VECTORISED_DISTORTION_TERMS]
+    z = points[:, 2].astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x, y = points[:, 0] / z, points[:, 1] / z
+    r2 = x * x + y * y
+    r4, r6 = r2 * r2, r2 * r2 * r2
+    radial = (1 + k1 * r2 + k2 * r4 + k3 * r6) / (1 + k4 * r2 + k5 * r4 + k6 * r6)
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    uv = np.stack([camera.fx * xd + camera.cx, camera.fy * yd + camera.cy], axis=1)
+    uv[~(z > 0)] = np.nan
+    return uv, z
