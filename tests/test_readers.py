@@ -328,3 +328,17 @@ def test_vectorised_projection_equals_opencvs_for_the_kinect_lens(kinect) -> Non
         opencv, _ = project_points(points, camera)
         assert np.isnan(ours[0]).all()
         np.testing.assert_allclose(ours[1:], opencv[1:], atol=1e-6)
+
+
+def test_rise_episode_with_another_camera_count_fails_alone(tmp_path: Path) -> None:
+    from ved_data.readers.rise import write_episode as write_rise
+
+    task = tmp_path / "task"
+    for name in ("scene_1", "scene_2", "scene_3"):
+        for serial in ("104122", "104123") if name != "scene_2" else ("104122",):
+            write_rise(FirstFrames(FolderReader(EXAMPLE_EPISODE), 1), task, name, serial)
+    report = convert_input(task, tmp_path / "raw")
+    assert sorted(p.name for p in report.folders) == ["scene_1_cam_104122", "scene_1_cam_104123",
+                                                       "scene_3_cam_104122", "scene_3_cam_104123"]
+    [(name, reason)] = report.failures
+    assert name == "scene_2" and "mismatched cameras: this episode has 1 camera(s) (cam_104122) but most" in reason

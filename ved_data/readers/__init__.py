@@ -24,6 +24,7 @@ class ReaderFormat:
     sources: Callable[[Path], list[Path]]  # one path per episode
     open: Callable[..., CaptureReader]
     takes_topics: bool = False
+    episode_name: Callable[[Path], str] = lambda source: source.stem if source.is_file() else source.name
 
 
 FORMATS: dict[str, ReaderFormat] = {
@@ -32,7 +33,7 @@ FORMATS: dict[str, ReaderFormat] = {
         ReaderFormat(folder.FORMAT, folder.detect, folder.sources, folder.open_reader),
         ReaderFormat(realsense.FORMAT, realsense.detect, realsense.sources, realsense.open_reader),
         ReaderFormat(azure_kinect.FORMAT, azure_kinect.detect, azure_kinect.sources, azure_kinect.open_reader),
-        ReaderFormat(rise.FORMAT, rise.detect, rise.sources, rise.open_reader),
+        ReaderFormat(rise.FORMAT, rise.detect, rise.sources, rise.open_reader, episode_name=rise.episode_name),
         ReaderFormat(rosbag.FORMAT_ROS2, rosbag.detect_ros2, rosbag.sources_ros2, rosbag.RosBagReader, takes_topics=True),
         ReaderFormat(rosbag.FORMAT_ROS1, rosbag.detect_ros1, rosbag.sources_ros1, rosbag.RosBagReader, takes_topics=True),
     )

@@ -134,7 +134,7 @@ def convert_input(
     sources = reader_format.sources(source)
     if not sources:
         raise CaptureError(f"no {reader_format.name} recordings found", path=source)
-    names = [Path(s).stem if Path(s).is_file() else Path(s).name for s in sources]
+    names = [reader_format.episode_name(Path(s)) for s in sources]
     if len(set(names)) != len(names):
         raise CaptureError(f"two recordings would become the same episode name ({sorted(names)})", path=source)
     for recording, name in zip(sources, names):

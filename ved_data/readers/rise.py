@@ -15,12 +15,13 @@ in quarter millimetres (RISE's `scale = 4000`). RISE reads no distortion (the im
 RealSense's rectified streams). The calibration files are pickled NumPy dicts and are loaded
 with `allow_pickle=True` as RISE loads them: read only recordings you trust. An episode with
 several cameras becomes one episode per camera (`<episode>_cam_<serial>`); fusing them is not
-done here.
+done here. An episode whose cameras differ from those of most episodes beside it fails alone.
 """
 
 from __future__ import annotations
 
 import json
+from collections import Counter
 from pathlib import Path
 from typing import Iterator
 
@@ -61,6 +62,12 @@ def sources(path: Path) -> list[Path]:
     return [camera for episode in _episodes(Path(path)) for camera in _cameras(episode)]
 
 
+def episode_name(source: Path) -> str:
+    """`<episode>` for a one-camera episode, `<episode>_cam_<serial>` for each camera of a multi-camera one."""
+    episode = Path(source).parent
+    return f"{episode.name}_{Path(source).name}" if len(_cameras(episode)) > 1 else episode.name
+
+
 def _calib_root(episode: Path) -> Path:
     for candidate in (episode.parent.parent / "calib", episode.parent / "calib"):
         if candidate.is_dir():
@@ -72,12 +79,22 @@ def _frame_files(folder: Path) -> dict[int, Path]:
     return {int(p.stem): p for p in folder.iterdir() if p.suffix.lower() == ".png" and p.stem.isdigit()} if folder.is_dir() else {}
 
 
+def _check_same_cameras_as_siblings(episode: Path) -> None:
+    """An episode must have the cameras most episodes of its split have (a policy expects fixed views)."""
+    sets = Counter(tuple(c.name for c in _cameras(e)) for e in episode.parent.iterdir() if _is_episode(e))
+    mine = tuple(c.name for c in _cameras(episode))
+    usual, _ = sets.most_common(1)[0]
+    require(mine == usual, f"mismatched cameras: this episode has {len(mine)} camera(s) ({', '.join(mine)}) but most "
+            f"episodes beside it have {len(usual)} ({', '.join(usual)})", episode)
+
+
 class RiseReader:
     def __init__(self, source: Path):
         self.source = Path(source)  # <episode>/cam_<serial>
         episode = self.source.parent
         self.serial = self.source.name.removeprefix(CAMERA_PREFIX)
-        self.name = f"{episode.name}_{self.source.name}" if len(_cameras(episode)) > 1 else episode.name
+        self.name = episode_name(self.source)
+        _check_same_cameras_as_siblings(episode)
         stamp = (episode / "timestamp.txt").read_text().strip()
         calib = _calib_root(episode) / stamp
         intrinsics_file = calib / "intrinsics.npy"
@@ -137,7 +154,8 @@ def write_episode(reader, task_root: Path, episode: str, serial: str, calib_stam
     calib = task_root / "calib" / calib_stamp
     calib.mkdir(parents=True, exist_ok=True)
     K = np.array([[cam.fx, 0, cam.cx], [0, cam.fy, cam.cy], [0, 0, 1]])
-    np.save(calib / "intrinsics.npy", np.array({serial: K}, dtype=object), allow_pickle=True)
+    table = np.load(calib / "intrinsics.npy", allow_pickle=True).item() if (calib / "intrinsics.npy").is_file() else {}
+    np.save(calib / "intrinsics.npy", np.array(table | {serial: K}, dtype=object), allow_pickle=True)
     folder = task_root / "train" / episode
     camera = folder / f"{CAMERA_PREFIX}{serial}"
     (camera / "color").mkdir(parents=True)
