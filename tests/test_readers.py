@@ -342,3 +342,21 @@ def test_rise_episode_with_another_camera_count_fails_alone(tmp_path: Path) -> N
                                                        "scene_3_cam_104122", "scene_3_cam_104123"]
     [(name, reason)] = report.failures
     assert name == "scene_2" and "mismatched cameras: this episode has 1 camera(s) (cam_104122) but most" in reason
+
+
+def test_conversion_streams_a_recording_instead_of_holding_it(tmp_path: Path) -> None:
+    import tracemalloc
+
+    source = FolderReader(EXAMPLE_EPISODE)
+    write_bag(source, tmp_path / "bag")
+    frame_bytes = 640 * 480 * (3 + 2)
+    reader = RosBagReader(tmp_path / "bag")
+    tracemalloc.start()
+    try:
+        frames = write_episode(reader, tmp_path / "raw" / "episode")
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert frames == source.episode.num_frames == 36
+    # Measured: 6.8 MB (4.4 frames' worth) for the 55 MB of frames in the recording.
+    assert peak < 8 * frame_bytes < frames * frame_bytes / 4
