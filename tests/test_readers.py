@@ -188,6 +188,10 @@ def test_ros1_bag_round_trip(tmp_path: Path) -> None:
     reader = RosBagReader(bag)
     assert reader.calibration().extra["source_format"] == "ros1"
     assert_same_frames(example(), reader)
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(bag.read_bytes()[: bag.stat().st_size // 2])
+    with pytest.raises(CaptureError, match="cut.bag"):
+        list(RosBagReader(cut).frames())
 
 
 def test_ros2_topic_errors_name_the_bag_and_the_topics_it_has(ros2_bag: Path, tmp_path: Path) -> None:
@@ -225,6 +229,18 @@ def test_realsense_round_trip_through_the_sdk_gives_identical_frames(realsense_f
     assert not reader.needs_align  # recorded registered: passed through, rs.align would re-splat it
     assert_same_frames(example(), reader)
     assert reader.calibration().extra["dropped_frames"] == {"color": 0, "depth": 0}
+
+
+def test_realsense_reports_a_frame_missing_from_the_recording(tmp_path: Path) -> None:
+    class WithoutFrame2(FirstFrames):
+        def frames(self):
+            return (frame for index, frame in enumerate(super().frames()) if index != 2)
+
+    path = tmp_path / "gap.db3"
+    write_recording(WithoutFrame2(FolderReader(EXAMPLE_EPISODE), 4), path)
+    reader = RealSenseReader(path)
+    assert len(list(reader.frames())) == 3
+    assert reader.calibration().extra["dropped_frames"] == {"color": 1, "depth": 1}
 
 
 def test_realsense_depth_in_another_geometry_is_aligned_by_the_sdk(tmp_path: Path) -> None:

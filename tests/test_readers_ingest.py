@@ -53,3 +53,13 @@ def test_cli_convert_writes_the_raw_layout_and_refuses_a_foreign_folder(tmp_path
                              capture_output=True, text=True, timeout=300)
     assert refused.returncode == 1 and "holds files `ved-data convert` did not write" in refused.stderr
     assert (tmp_path / "mine" / "notes.txt").read_text() == "keep"
+
+
+def test_ingest_of_the_azure_kinect_recording_runs_its_capture_through_the_perception_stages(tmp_path: Path) -> None:
+    """The real recording is one capture of a mug, no hand: ingest, hands, masks and frames run on it;
+    the actions stage then stops with its own clear reason (no tracked span), not a reader error."""
+    report = api.ingest(TEST_DATA / "azure_kinect_mug", "pour_balls", tmp_path / "ws", jobs=1)
+    [episode] = report.episodes
+    statuses = {outcome.stage: outcome.status for outcome in episode.outcomes}
+    assert {statuses[s] for s in ("ingest", "hands", "masks", "frames")} == {"ran"}
+    assert episode.failed.stage == "actions" and "no tracked span" in episode.failed.reason

@@ -268,12 +268,13 @@ def write_recording(reader, path: Path, depth_camera: CameraModel | None = None,
         sensor.start(sink)
     count = 0
     for count, frame in enumerate(reader.frames(), start=1):
+        number = int(round(frame.timestamp * calibration.fps)) + 1  # a hardware counter: a missing frame leaves a gap
         depth = np.ascontiguousarray(depth_of(frame) if depth_of else frame.depth, dtype=np.uint16)
         color = np.ascontiguousarray(frame.rgb())
         for sensor, profile, pixels, bpp in ((depth_sensor, depth_profile, depth, 2), (color_sensor, color_profile, color, 3)):
             video = rs.software_video_frame()
             video.pixels, video.bpp, video.stride = pixels, bpp, pixels.shape[1] * bpp
-            video.timestamp, video.domain, video.frame_number = frame.timestamp * 1000.0, rs.timestamp_domain.hardware_clock, count
+            video.timestamp, video.domain, video.frame_number = frame.timestamp * 1000.0, rs.timestamp_domain.hardware_clock, number
             video.profile = profile.as_video_stream_profile()
             sensor.on_video_frame(video)
         while sink.poll_for_frame():  # nobody consumes the live frames; the recorder has them
