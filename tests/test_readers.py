@@ -181,6 +181,14 @@ def test_ros2_round_trip_gives_identical_frames_intrinsics_and_timestamps(ros2_b
     assert_same_frames(example(), FolderReader(tmp_path / "back"))
 
 
+def test_ros2_jpeg_colour_is_passed_through_as_the_bag_holds_it(kinect, kinect_frame, tmp_path: Path) -> None:
+    write_bag(kinect, tmp_path / "kinect_bag", jpeg_color=True)
+    reader = RosBagReader(tmp_path / "kinect_bag")
+    assert reader.calibration().camera == kinect.calibration().camera  # rational distortion through CameraInfo
+    [frame] = list(reader.frames())
+    assert frame.color_jpeg == kinect_frame.color_jpeg and np.array_equal(frame.depth, kinect_frame.depth)
+
+
 def test_ros1_bag_round_trip(tmp_path: Path) -> None:
     bag = tmp_path / "example.bag"
     write_bag(example(), bag, ros=1)

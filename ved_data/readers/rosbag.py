@@ -254,10 +254,11 @@ class RosBagReader:
 
 def write_bag(reader, path: Path, ros: int = 2, color_topic: str = "/camera/color/image_raw",
               depth_topic: str = "/camera/aligned_depth_to_color/image_raw",
-              info_topic: str | None = "/camera/color/camera_info") -> int:
+              info_topic: str | None = "/camera/color/camera_info", jpeg_color: bool = False) -> int:
     """Write any reader's frames as a ROS 2 bag folder or a ROS 1 `.bag` (`ros`), with rosbags' own writers.
 
-    rgb8 colour, 16UC1 depth and CameraInfo per frame. For exporting a capture to ROS tools, and
+    rgb8 colour (or, with `jpeg_color`, a JPEG `CompressedImage`: a reader's JPEG bytes as they
+    are, others encoded), 16UC1 depth and CameraInfo per frame. For exporting a capture to ROS tools, and
     for the round-trip tests (`info_topic=None` writes no CameraInfo: a bag without calibration).
     Returns the frame count.
     """
@@ -276,6 +277,7 @@ def write_bag(reader, path: Path, ros: int = 2, color_topic: str = "/camera/colo
     types = store.types
     Header, Time = types["std_msgs/msg/Header"], types["builtin_interfaces/msg/Time"]
     Image, Info = types["sensor_msgs/msg/Image"], types["sensor_msgs/msg/CameraInfo"]
+    Compressed = types["sensor_msgs/msg/CompressedImage"]
     RoI = types["sensor_msgs/msg/RegionOfInterest"]
     cam = reader.calibration().camera
     coeffs = list(cam.distortion.coeffs) if cam.distortion else [0.0] * 5
@@ -289,7 +291,8 @@ def write_bag(reader, path: Path, ros: int = 2, color_topic: str = "/camera/colo
     count = 0
     with open_writer() as writer:
         connections = {topic: writer.add_connection(topic, msgtype, typestore=store)
-                       for topic, msgtype in ((color_topic, Image.__msgtype__), (depth_topic, Image.__msgtype__),
+                       for topic, msgtype in ((color_topic, (Compressed if jpeg_color else Image).__msgtype__),
+                                              (depth_topic, Image.__msgtype__),
                                               (info_topic, Info.__msgtype__)) if topic is not None}
         for frame in reader.frames():
             nanos = int(round(frame.timestamp * 1e9))
@@ -298,9 +301,14 @@ def write_bag(reader, path: Path, ros: int = 2, color_topic: str = "/camera/colo
             header = Header(**fields)
             rgb = np.ascontiguousarray(frame.rgb())
             depth = np.ascontiguousarray(frame.depth.astype("<u2"))
+            if jpeg_color:
+                jpeg = frame.color_jpeg or cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))[1].tobytes()
+                color = Compressed(header=header, format="jpeg", data=np.frombuffer(jpeg, dtype=np.uint8))
+            else:
+                color = Image(header=header, height=cam.height, width=cam.width, encoding="rgb8", is_bigendian=0,
+                              step=cam.width * 3, data=rgb.reshape(-1).view(np.uint8))
             messages = (
-                (color_topic, Image(header=header, height=cam.height, width=cam.width, encoding="rgb8", is_bigendian=0,
-                                    step=cam.width * 3, data=rgb.reshape(-1).view(np.uint8))),
+                (color_topic, color),
                 (depth_topic, Image(header=header, height=cam.height, width=cam.width, encoding="16UC1", is_bigendian=0,
                                     step=cam.width * 2, data=depth.reshape(-1).view(np.uint8))),
                 (info_topic, Info(header=header, height=cam.height, width=cam.width,
