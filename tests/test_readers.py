@@ -384,3 +384,16 @@ def test_conversion_streams_a_recording_instead_of_holding_it(tmp_path: Path) ->
     assert frames == source.episode.num_frames == 36
     # Measured: 6.8 MB (4.4 frames' worth) for the 55 MB of frames in the recording.
     assert peak < 8 * frame_bytes < frames * frame_bytes / 4
+
+
+def test_reconversion_follows_the_files_inside_a_bag_folder(ros2_bag: Path, tmp_path: Path) -> None:
+    bags = tmp_path / "bags"
+    shutil.copytree(ros2_bag, bags / "take_1")
+    first = convert_input(bags, tmp_path / "raw")
+    again = convert_input(bags, tmp_path / "raw")
+    assert first.converted == ["take_1"] and again.current == ["take_1"]
+    database = next((bags / "take_1").glob("*.db3"))
+    database.write_bytes(database.read_bytes()[: database.stat().st_size // 2])  # damaged in place
+    damaged = convert_input(bags, tmp_path / "raw")
+    assert [name for name, _ in damaged.failures] == ["take_1"]
+    assert not (tmp_path / "raw" / "take_1").exists()  # its earlier conversion does not linger as an episode

@@ -36,10 +36,13 @@ PNG_COMPRESSION = 1
 LOG_EVERY_FRAMES = 100
 
 
-def source_stamp(source: Path, fmt: str) -> dict:
-    stat = Path(source).stat()
-    return {"source": str(Path(os.path.abspath(source))), "size": stat.st_size, "mtime_ns": stat.st_mtime_ns,
-            "format": fmt, "converter_version": CONVERTER_VERSION}
+def source_stamp(source: Path, fmt: str, options: dict | None = None) -> dict:
+    """What a converted folder was made from; a folder recording holds its files' sizes and times too."""
+    source = Path(source)
+    files = sorted(p for p in source.rglob("*") if p.is_file()) if source.is_dir() else [source]
+    stats = [(str(p.relative_to(source)) if source.is_dir() else p.name, p.stat().st_size, p.stat().st_mtime_ns) for p in files]
+    return {"source": str(Path(os.path.abspath(source))), "files": [list(s) for s in stats], "format": fmt,
+            "options": options or {}, "converter_version": CONVERTER_VERSION}
 
 
 def is_current(folder: Path, stamp: dict) -> bool:
@@ -139,7 +142,7 @@ def convert_input(
         raise CaptureError(f"two recordings would become the same episode name ({sorted(names)})", path=source)
     for recording, name in zip(sources, names):
         folder = destination / name
-        stamp = source_stamp(recording, reader_format.name)
+        stamp = source_stamp(recording, reader_format.name, {"topics": topics} if topics else None)
         if is_current(folder, stamp):
             report.current.append(name)
             report.folders.append(folder)
