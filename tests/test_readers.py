@@ -177,6 +177,7 @@ def test_ros2_round_trip_gives_identical_frames_intrinsics_and_timestamps(ros2_b
     assert reader.topics == {"color": "/camera/color/image_raw", "depth": "/camera/aligned_depth_to_color/image_raw",
                              "info": "/camera/color/camera_info"}
     assert_same_frames(example(), reader)
+    assert reader.calibration().fps == example().calibration().fps  # from the stamps: a bag declares no rate
     write_episode(reader, tmp_path / "back")  # and into the raw layout: the example's own frames again
     assert_same_frames(example(), FolderReader(tmp_path / "back"))
 

@@ -23,9 +23,13 @@ from ved_data.errors import CaptureError
 DEFAULT_PAIR_TOLERANCE_S = 0.010
 
 
-@dataclass(frozen=True)
+@dataclass
 class StreamCalibration:
-    """What `capture.json` needs of a recording, read once from its calibration."""
+    """What `capture.json` needs of a recording, read once from its calibration.
+
+    A reader may complete it while streaming (a ROS bag's frame rate, a RealSense file's drop
+    counts): the converter writes `capture.json` from it after the last frame.
+    """
 
     camera: CameraModel
     depth_scale: float

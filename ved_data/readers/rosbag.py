@@ -38,6 +38,8 @@ INFO_TYPES = {"sensor_msgs/msg/CameraInfo", "sensor_msgs/CameraInfo"}
 DEPTH_SCALE_M = 0.001
 COLOR_CONVERSIONS = {"rgb8": None, "bgr8": cv2.COLOR_BGR2RGB, "rgba8": cv2.COLOR_RGBA2RGB, "bgra8": cv2.COLOR_BGRA2RGB,
                      "mono8": cv2.COLOR_GRAY2RGB}
+OPENCV_DISTORTION_MODELS = ("plumb_bob", "rational_polynomial")  # the ROS names of OpenCV's own model
+PLACEHOLDER_FPS = 30.0
 REALSENSE_TOPIC_PREFIX = "/device_0/"  # what the RealSense SDK's recorder writes (ved_data.readers.realsense)
 
 
@@ -106,9 +108,6 @@ class RosBagReader:
         try:
             with AnyReader([self.source]) as reader:
                 self._types = {c.topic: c.msgtype for c in reader.connections}
-                self._counts = {}
-                for c in reader.connections:
-                    self._counts[c.topic] = self._counts.get(c.topic, 0) + c.msgcount
         except Exception as error:  # noqa: BLE001 - rosbags raises its own error classes per storage
             raise CaptureError(f"not a readable ROS bag ({type(error).__name__}: {error})", path=self.source) from None
         self.topics = self._choose_topics(dict(topics or {}))
@@ -163,21 +162,18 @@ class RosBagReader:
         coeffs = [float(c) for c in _field(info, "d", "D")]
         require(K[0, 0] > 0 and K[1, 1] > 0, f"camera info on {self.topics['info']!r} has no focal length (K = {K.tolist()})",
                 self.source)
+        model = info.distortion_model
+        require(not any(coeffs) or model in OPENCV_DISTORTION_MODELS, f"camera info on {self.topics['info']!r} uses the "
+                f"{model!r} distortion model; supported: {', '.join(OPENCV_DISTORTION_MODELS)}", self.source)
         distortion = Distortion(coeffs=(coeffs + [0.0] * 4)[: max(4, len(coeffs))]) if any(coeffs) else None
         camera = CameraModel(width=int(info.width), height=int(info.height), fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2],
                              distortion=distortion)
-        seconds = self._duration_s()
-        fps = (self._counts.get(self.topics["color"], 1) - 1) / seconds if seconds > 0 else 30.0
         extra = {"source_format": FORMAT_ROS2 if is_ros2_bag(self.source) else FORMAT_ROS1,
                  "topics": dict(self.topics), "frame_id": info.header.frame_id}
-        self._calibration = StreamCalibration(camera, DEPTH_SCALE_M, round(fps, 3) if fps > 0 else 30.0, extra)
+        # A bag declares no frame rate: this placeholder is replaced by the median frame interval once
+        # `frames` has streamed the recording (before the converter writes capture.json).
+        self._calibration = StreamCalibration(camera, DEPTH_SCALE_M, PLACEHOLDER_FPS, extra)
         return self._calibration
-
-    def _duration_s(self) -> float:
-        with self._reader_cls([self.source]) as reader:
-            connections = [c for c in reader.connections if c.topic == self.topics["color"]]
-            stamps = [t for _, t, _ in reader.messages(connections=connections)]  # bag receive times: no decoding
-        return (max(stamps) - min(stamps)) * 1e-9 if len(stamps) > 1 else 0.0
 
     def _color(self, message, msgtype: str, index: int) -> tuple[np.ndarray | None, bytes | None]:
         if msgtype in COMPRESSED_TYPES:
@@ -220,6 +216,7 @@ class RosBagReader:
         size = (calibration.camera.height, calibration.camera.width)
         pairer = StreamPairer(self.tolerance)
         first: float | None = None
+        stamps: list[float] = []  # one float a frame, for the frame rate
         count = 0
         try:
             with self._reader_cls([self.source]) as reader:
@@ -237,6 +234,7 @@ class RosBagReader:
                             f"colour is {size[1]}x{size[0]}: depth must be registered to colour (use an aligned depth topic)",
                             self.source, count)
                     first = stamp if first is None else first
+                    stamps.append(stamp)
                     yield Frame(timestamp=stamp - first, depth=depth, color=color, color_jpeg=jpeg)
                     count += 1
         except CaptureError:
@@ -246,6 +244,8 @@ class RosBagReader:
                                path=self.source, frame=count) from None
         if first is not None:
             calibration.extra["start_time_unix"] = first
+        if len(stamps) > 1:
+            calibration.fps = round(1.0 / float(np.median(np.diff(stamps))), 3)
         unpaired = pairer.finish()
         if any(unpaired.values()):
             logger.warning("%s: %d colour and %d depth message(s) had no partner within %.0f ms and were dropped",
