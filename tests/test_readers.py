@@ -9,11 +9,11 @@ import shutil
 import subprocess
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
 from conftest import EXAMPLE_RAW, TEST_DATA
+from ved_data.bench.readers import edge_offsets, raw_kinect_depth
 from ved_data.capture import CameraModel, open_episode, validate_frames
 from ved_data.errors import CaptureError
 from ved_data.geometry.registration import register_depth
@@ -88,34 +88,14 @@ def test_kinect_calibration_is_the_attachment_and_its_intrinsics_follow_calibrat
     assert kinect.depth_intrinsics.fx == pytest.approx(504.6, abs=0.1)  # SOURCE.txt's derived value
 
 
-def _edge_offsets(depth: np.ndarray, rgb: np.ndarray) -> np.ndarray:
-    """Distance (px) from each depth discontinuity (> 5 cm between neighbours) to the nearest colour edge."""
-    z = depth.astype(np.float32)
-    valid = z > 0
-    jump = np.zeros_like(valid)
-    step_x = (np.abs(np.diff(z, axis=1)) > 50) & valid[:, 1:] & valid[:, :-1]
-    step_y = (np.abs(np.diff(z, axis=0)) > 50) & valid[1:] & valid[:-1]
-    jump[:, 1:] |= step_x
-    jump[:, :-1] |= step_x
-    jump[1:] |= step_y
-    jump[:-1] |= step_y
-    edges = cv2.Canny(cv2.GaussianBlur(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), (5, 5), 0), 30, 90)
-    distance = cv2.distanceTransform((edges == 0).astype(np.uint8), cv2.DIST_L2, 5)
-    return distance[jump]
-
-
 def test_kinect_registered_depth_edges_line_up_with_colour_edges(kinect, kinect_frame) -> None:
     rgb = kinect_frame.rgb()
     assert kinect_frame.depth.shape == rgb.shape[:2] == (720, 1280)
-    registered = _edge_offsets(kinect_frame.depth, rgb)
+    registered = edge_offsets(kinect_frame.depth, rgb)
     # The same depth moved without the depth -> colour extrinsics (only the lens models applied).
-    import av
-
-    with av.open(str(kinect.source)) as container:
-        packet = next(p for p in container.demux(container.streams[1]) if p.size)
-    raw = np.frombuffer(bytes(packet), ">u2").reshape(576, 640).astype(np.uint16)
+    raw = raw_kinect_depth(kinect)
     assert np.median(raw[raw > 0]) == 1491  # SOURCE.txt: millimetres, median 1491
-    unmoved = _edge_offsets(register_depth(raw, kinect.depth_intrinsics, kinect.color_intrinsics, np.eye(4), 0.001,
+    unmoved = edge_offsets(register_depth(raw, kinect.depth_intrinsics, kinect.color_intrinsics, np.eye(4), 0.001,
                                            kinect.depth_valid), rgb)
     # Measured: median 1.0 px, 71 % within 2 px; without extrinsics 15 px, 9 %.
     assert np.median(registered) <= 1.5

@@ -1,4 +1,4 @@
-"""`ved-data bench hands|retarget|real|canonical|loader|pipeline|jobs|augment`: print benchmark figures (and JSON with --json)."""
+"""`ved-data bench hands|retarget|real|canonical|loader|pipeline|jobs|augment|readers`: print benchmark figures (and JSON with --json)."""
 
 from __future__ import annotations
 
@@ -46,6 +46,14 @@ def hands(
     figures = bench_hands(episodes, frames, noise, seed, fps, EXAMPLE_RAW if with_example else None,
                           condition_episodes=conditions)
     _show("bench hands", figures, as_json)
+
+
+@bench_app.command("readers")
+def readers(as_json: bool = JsonOpt) -> None:
+    """Azure Kinect registration (edge offsets, ms/frame) and conversion frames/s and memory per input format."""
+    from ved_data.bench.readers import bench_readers
+
+    _show("bench readers", bench_readers(), as_json)
 
 
 @bench_app.command("retarget")
