@@ -23,8 +23,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from ved_data.errors import VedError
-from ved_data_cli.input_options import FormatOpt, TopicOpt, parse_topics
 from ved_data.workspace import DEFAULT_WORKSPACE, describe_os_error
+from ved_data_cli.input_options import FormatOpt, TopicOpt, parse_topics
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_PARTIAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -103,7 +103,7 @@ def _print_run_summary(report) -> None:
 
 @app.command()
 def ingest(
-    raw: Path = typer.Argument(..., help="Raw root: one folder per episode (see schemas/capture.schema.json)."),
+    raw: Path = typer.Argument(..., help="Raw root (one folder per episode, schemas/capture.schema.json), or recordings: .mkv, ROS bags, RealSense, RISE (README: input readers)."),
     task: str = typer.Option(..., "--task", "-t", help="Recipe name in pipelines/ (or a path to a .toml)."),
     workspace: Path = WorkspaceOpt,
     jobs: int = JobsOpt,
