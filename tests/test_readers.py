@@ -192,6 +192,25 @@ def test_ros2_topic_errors_name_the_bag_and_the_topics_it_has(ros2_bag: Path, tm
         RosBagReader(stripped)
 
 
+def test_ros_topic_detection_on_the_realsense_drivers_topics() -> None:
+    from ved_data.readers.rosbag import choose_topics
+
+    image, compressed, info = "sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/CameraInfo"
+    types = {  # what `ros2 launch realsense2_camera rs_launch.py align_depth.enable:=true` publishes
+        "/camera/color/image_raw": image, "/camera/color/image_raw/compressed": compressed,
+        "/camera/color/camera_info": info, "/camera/depth/image_rect_raw": image, "/camera/depth/camera_info": info,
+        "/camera/aligned_depth_to_color/image_raw": image, "/camera/aligned_depth_to_color/camera_info": info,
+        "/camera/infra1/image_rect_raw": image, "/camera/infra1/camera_info": info,
+    }
+    assert choose_topics(types, {}, Path("bag")) == {"depth": "/camera/aligned_depth_to_color/image_raw",
+                                                     "color": "/camera/color/image_raw", "info": "/camera/color/camera_info"}
+    types["/camera2/color/image_raw"] = image  # a second camera: the colour topic is no longer unambiguous
+    with pytest.raises(CaptureError, match=r"cannot tell the colour topic: candidates .*name it with --topic color=TOPIC"):
+        choose_topics(types, {}, Path("bag"))
+    assert choose_topics(types, {"color": "/camera2/color/image_raw", "info": "/camera/color/camera_info"},
+                         Path("bag"))["color"] == "/camera2/color/image_raw"
+
+
 def test_ros2_truncated_bag_fails_with_one_clear_error(ros2_bag: Path, tmp_path: Path) -> None:
     cut = tmp_path / "cut_bag"
     shutil.copytree(ros2_bag, cut)

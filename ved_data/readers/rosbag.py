@@ -97,6 +97,51 @@ def _field(message, *names):
     raise AttributeError(names[0])
 
 
+def _without_compressed(topic: str) -> str:
+    return topic.removesuffix("/compressed")
+
+
+def choose_topics(types: dict[str, str], chosen: dict[str, str], source: Path) -> dict[str, str]:
+    """Colour, depth and camera-info topics: those `chosen` (checked to exist), the rest detected.
+
+    Detection, as the RealSense and Azure Kinect ROS drivers name their topics: depth = the one
+    image topic named `depth` (an `aligned` one preferred); colour = the one other image topic,
+    `color` / `rgb` names preferred over infrared, a raw image over its `/compressed` twin;
+    camera info = the `CameraInfo` topic in the colour topic's namespace. Anything ambiguous is
+    an error listing the candidates and the option that settles it.
+    """
+    infos = sorted(t for t, m in types.items() if m in INFO_TYPES)
+    images = sorted(t for t, m in types.items() if m in IMAGE_TYPES | COMPRESSED_TYPES)
+    unknown = set(chosen) - {"color", "depth", "info"}
+    require(not unknown, f"unknown topic kind(s) {sorted(unknown)}: use color=, depth=, info=", source)
+    for kind, topic in chosen.items():
+        require(topic in types, f"topic {topic!r} ({kind}) is not in the bag; its image topics are {images}, "
+                f"camera-info topics {infos}", source)
+    if "depth" not in chosen:
+        depth = [t for t in images if "depth" in t.lower()]
+        depth = [t for t in depth if "aligned" in t.lower()] or depth
+        depth = [t for t in depth if not t.endswith("/compressed")] or depth
+        require(len(depth) == 1, f"cannot tell the depth topic: candidates {depth or images}; "
+                "name it with --topic depth=TOPIC", source)
+        chosen["depth"] = depth[0]
+    if "color" not in chosen:
+        color = [t for t in images if "depth" not in t.lower()]
+        color = [t for t in color if "color" in t.lower() or "rgb" in t.lower()] or color
+        color = [t for t in color if not (t.endswith("/compressed") and _without_compressed(t) in color)]
+        require(len(color) == 1, f"cannot tell the colour topic: candidates {color or images}; "
+                "name it with --topic color=TOPIC", source)
+        chosen["color"] = color[0]
+    if "info" not in chosen:
+        namespace = _without_compressed(chosen["color"]).rsplit("/", 1)[0]
+        beside = [t for t in infos if t.rsplit("/", 1)[0] == namespace]
+        require(bool(beside), f"missing calibration: no CameraInfo topic beside the colour topic {chosen['color']!r} "
+                f"(camera-info topics: {infos}); name one with --topic info=TOPIC", source)
+        chosen["info"] = beside[0]
+    require(types[chosen["info"]] in INFO_TYPES, f"topic {chosen['info']!r} is a {types[chosen['info']]}, "
+            "not a sensor_msgs/CameraInfo", source)
+    return chosen
+
+
 class RosBagReader:
     def __init__(self, source: Path, topics: dict[str, str] | None = None, tolerance: float = DEFAULT_PAIR_TOLERANCE_S):
         from rosbags.highlevel import AnyReader
@@ -110,42 +155,8 @@ class RosBagReader:
                 self._types = {c.topic: c.msgtype for c in reader.connections}
         except Exception as error:  # noqa: BLE001 - rosbags raises its own error classes per storage
             raise CaptureError(f"not a readable ROS bag ({type(error).__name__}: {error})", path=self.source) from None
-        self.topics = self._choose_topics(dict(topics or {}))
+        self.topics = choose_topics(self._types, dict(topics or {}), self.source)
         self._calibration: StreamCalibration | None = None
-
-    def _image_topics(self) -> list[str]:
-        return sorted(t for t, m in self._types.items() if m in IMAGE_TYPES | COMPRESSED_TYPES)
-
-    def _choose_topics(self, chosen: dict[str, str]) -> dict[str, str]:
-        unknown = set(chosen) - {"color", "depth", "info"}
-        require(not unknown, f"unknown topic kind(s) {sorted(unknown)}: use color=, depth=, info=", self.source)
-        for kind, topic in chosen.items():
-            require(topic in self._types, f"topic {topic!r} ({kind}) is not in the bag; its image topics are "
-                    f"{self._image_topics()}, camera-info topics {sorted(t for t, m in self._types.items() if m in INFO_TYPES)}",
-                    self.source)
-        images = self._image_topics()
-        if "depth" not in chosen:
-            depth = [t for t in images if "depth" in t.lower()]
-            aligned = [t for t in depth if "aligned" in t.lower()]
-            depth = aligned or depth
-            require(len(depth) == 1, f"cannot tell the depth topic: candidates {depth or images}; "
-                    "name it with --topic depth=TOPIC", self.source)
-            chosen["depth"] = depth[0]
-        if "color" not in chosen:
-            color = [t for t in images if "depth" not in t.lower()]
-            require(len(color) == 1, f"cannot tell the colour topic: candidates {color or images}; "
-                    "name it with --topic color=TOPIC", self.source)
-            chosen["color"] = color[0]
-        if "info" not in chosen:
-            infos = sorted(t for t, m in self._types.items() if m in INFO_TYPES)
-            namespace = chosen["color"].rsplit("/", 1)[0]
-            beside = [t for t in infos if t.rsplit("/", 1)[0] == namespace]
-            require(bool(beside), f"missing calibration: no CameraInfo topic beside the colour topic {chosen['color']!r} "
-                    f"(camera-info topics: {infos}); name one with --topic info=TOPIC", self.source)
-            chosen["info"] = beside[0]
-        require(self._types[chosen["info"]] in INFO_TYPES, f"topic {chosen['info']!r} is a {self._types[chosen['info']]}, "
-                "not a sensor_msgs/CameraInfo", self.source)
-        return chosen
 
     def calibration(self) -> StreamCalibration:
         if self._calibration is not None:
