@@ -3,9 +3,10 @@
 The episode folder is written under a temporary name and renamed into place only when every
 frame and `capture.json` are written, so a recording that turns out truncated half-way leaves
 no partial episode behind (the error names the file and frame). A `.source.json` stamp records
-which recording (path, size, modification time, format, converter version) made the folder, so
-converting again skips recordings that have not changed: the converted frames keep their
-modification times and everything downstream stays cached.
+which recording made the folder (its path, the sizes and modification times of its files, the
+format, the reader options, the converter version), so converting again skips recordings that
+have not changed: the converted frames keep their modification times and everything downstream
+stays cached. A recording that was damaged since loses its earlier conversion.
 """
 
 from __future__ import annotations
