@@ -1,7 +1,7 @@
 """The one small protocol every capture reader speaks: calibration once, then frames one by one.
 
 A reader opens one recording (an episode) of some format and yields `Frame`s in time order,
-colour registered to depth already, so that whatever reads them (the converter that writes the
+depth already registered to colour, so that whatever reads them (the converter that writes the
 project's own raw layout, a test) never learns the format. Readers stream: they hold at most a
 few frames (those waiting for their partner stream), never the recording.
 """
