@@ -110,6 +110,7 @@ def test_kinect_converts_to_a_valid_episode_with_the_cameras_own_jpeg(tmp_path: 
     assert episode.color_paths[0].read_bytes() == kinect_frame.color_jpeg
     assert np.array_equal(episode.read_depth_m(0), kinect_frame.depth * np.float32(0.001))
     assert episode.meta.model_extra["device_serial"] == "001514394512"
+    assert episode.meta.depth_frame_offset == 0  # paired by timestamp in the reader: ingest estimates no offset
 
 
 def _copy_without_attachment(tmp_path: Path) -> Path:

@@ -91,7 +91,8 @@ def write_episode(reader: CaptureReader, folder: Path, stamp: dict | None = None
             depth_registered_to_color=True,
             fps=calibration.fps,
             timestamps=timestamps,
-            **calibration.extra,
+            # The readers pair colour and depth by timestamp already: ingest need not estimate an offset.
+            **({"depth_frame_offset": 0} | calibration.extra),
         )
         (tmp / CAPTURE_FILE).write_text(meta.model_dump_json(indent=2, exclude_none=True))
         if stamp is not None:
