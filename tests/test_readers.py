@@ -398,3 +398,22 @@ def test_reconversion_follows_the_files_inside_a_bag_folder(ros2_bag: Path, tmp_
     damaged = convert_input(bags, tmp_path / "raw")
     assert [name for name, _ in damaged.failures] == ["take_1"]
     assert not (tmp_path / "raw" / "take_1").exists()  # its earlier conversion does not linger as an episode
+
+
+def test_parallel_conversion_writes_the_same_bytes_and_fails_the_same_recording(ros2_bag: Path, tmp_path: Path) -> None:
+    from conftest import tree_fingerprint
+
+    bags = tmp_path / "bags"
+    for name in ("a", "b"):
+        shutil.copytree(ros2_bag, bags / name)
+    (bags / "c").mkdir()
+    (bags / "c" / "metadata.yaml").write_text("not: a bag\n")
+    serial = convert_input(bags, tmp_path / "serial", jobs=1)
+    parallel = convert_input(bags, tmp_path / "parallel", jobs=2)
+    assert serial.converted == parallel.converted == ["a", "b"]
+    assert [n for n, _ in serial.failures] == [n for n, _ in parallel.failures] == ["c"]
+
+    def contents(root: Path) -> dict:
+        return {path: digest for path, (_, _, digest) in tree_fingerprint(root).items() if not path.endswith(".source.json")}
+
+    assert contents(tmp_path / "serial") == contents(tmp_path / "parallel")

@@ -139,7 +139,7 @@ def ingest(
     with workspace_lock(ws.root, "ingest", wait):
         failed: list[EpisodeReport] = []
         if reader_format.name != FOLDER_FORMAT:
-            raw_root, folders, failed = _convert_into_workspace(ws, raw_root, reader_format.name, topics)
+            raw_root, folders, failed = _convert_into_workspace(ws, raw_root, reader_format.name, topics, jobs)
         if ws.state_file.is_file():
             previous = Path(read_json(ws.state_file).get("raw_root", ""))
             if previous != raw_root:
@@ -165,7 +165,7 @@ def converted_root(ws: Workspace, source: Path, fmt: str) -> Path:
     return ws.root / CONVERTED_DIR / f"{fmt}-{source.stem}-{digest}"
 
 
-def _convert_into_workspace(ws: Workspace, source: Path, fmt: str, topics: dict[str, str] | None
+def _convert_into_workspace(ws: Workspace, source: Path, fmt: str, topics: dict[str, str] | None, jobs: int = 1
                             ) -> tuple[Path, list[Path], list[EpisodeReport]]:
     """Convert `source`'s recordings into the workspace; (raw root, episode folders, failed episodes)."""
     from ved_data.pipeline import StageOutcome
@@ -173,7 +173,7 @@ def _convert_into_workspace(ws: Workspace, source: Path, fmt: str, topics: dict[
     from ved_data.readers.convert import convert_input
 
     root = converted_root(ws, source, fmt)
-    result = convert_input(source, root, fmt, topics, prune=True)
+    result = convert_input(source, root, fmt, topics, prune=True, jobs=jobs)
     failed = []
     for name, reason in result.failures:
         record_failure(ws, name, stage_by_name("ingest"), "unconvertible", reason)

@@ -19,6 +19,7 @@ def convert(
     destination: Path = typer.Argument(..., help="Raw root to write: one episode folder per recording."),
     fmt: Optional[str] = FormatOpt,
     topics: Optional[list[str]] = TopicOpt,
+    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Recordings converted in parallel processes."),
 ) -> None:
     """Convert recordings to `capture.json` + `color/` + `depth/` episodes (re-running skips unchanged ones)."""
     from ved_data.errors import VedError
@@ -26,7 +27,7 @@ def convert(
 
     if destination.exists() and any(not (p.is_dir() and (p / SOURCE_STAMP).is_file()) for p in destination.iterdir()):
         raise VedError(f"{destination}: holds files `ved-data convert` did not write; choose a new or empty folder")
-    report = convert_input(source, destination, fmt, parse_topics(topics))
+    report = convert_input(source, destination, fmt, parse_topics(topics), jobs=jobs)
     for name, reason in report.failures:
         console.print(f"  [red]{name}[/red]: {reason}", highlight=False)
     total = len(report.folders) + len(report.failures)

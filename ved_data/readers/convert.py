@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import json
 import logging
+import multiprocessing
 import os
 import shutil
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -116,49 +118,70 @@ class ConversionReport:
     failures: list[tuple[str, str]] = field(default_factory=list)  # (episode, reason)
 
 
+def _convert_one(recording: Path, folder: Path, fmt: str, topics: dict[str, str] | None, stamp: dict) -> str | None:
+    """Convert one recording (in this process or a worker); the error message, or None."""
+    from ved_data.readers import FORMATS, open_reader
+
+    try:
+        write_episode(open_reader(Path(recording), FORMATS[fmt], topics), folder, stamp)
+    except CaptureError as error:
+        return str(error)
+    return None
+
+
 def convert_input(
     source: Path,
     destination: Path,
     fmt: str | None = None,
     topics: dict[str, str] | None = None,
     prune: bool = False,
+    jobs: int = 1,
 ) -> ConversionReport:
     """Convert every recording under `source` into one episode folder each under `destination`.
 
     A recording that cannot be read fails alone (its reason in the report, no folder left for
-    it, an earlier conversion of it removed); the others are converted. With `prune`, episode
-    folders that this converter wrote for recordings no longer in `source` are removed (the
-    workspace's own converted root, not a user's folder).
+    it, an earlier conversion of it removed); the others are converted, in `jobs` processes. With
+    `prune`, episode folders that this converter wrote for recordings no longer in `source` are
+    removed (the workspace's own converted root, not a user's folder).
     """
-    from ved_data.readers import open_reader, resolve_format
+    from ved_data.readers import resolve_format
+    from ved_data.workspace import remove_leftovers
 
     source = Path(os.path.abspath(source))
     reader_format = resolve_format(source, fmt)
     destination.mkdir(parents=True, exist_ok=True)
+    remove_leftovers(destination)  # half-written episodes of an interrupted conversion
     report = ConversionReport()
-    sources = reader_format.sources(source)
+    sources = [Path(s) for s in reader_format.sources(source)]
     if not sources:
         raise CaptureError(f"no {reader_format.name} recordings found", path=source)
-    names = [reader_format.episode_name(Path(s)) for s in sources]
+    names = [reader_format.episode_name(s) for s in sources]
     if len(set(names)) != len(names):
         raise CaptureError(f"two recordings would become the same episode name ({sorted(names)})", path=source)
+    options = {"topics": topics} if topics else None
+    pending: list[tuple[str, Path, Path, dict]] = []
     for recording, name in zip(sources, names):
-        folder = destination / name
-        stamp = source_stamp(recording, reader_format.name, {"topics": topics} if topics else None)
+        folder, stamp = destination / name, source_stamp(recording, reader_format.name, options)
         if is_current(folder, stamp):
             report.current.append(name)
-            report.folders.append(folder)
+        else:
+            pending.append((name, recording, folder, stamp))
+    if jobs > 1 and len(pending) > 1:
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+            errors = list(pool.map(_convert_one, *zip(*[(r, f, reader_format.name, topics, s) for _, r, f, s in pending])))
+    else:
+        errors = [_convert_one(r, f, reader_format.name, topics, s) for _, r, f, s in pending]
+    for (name, _, folder, _), error in zip(pending, errors):
+        if error is None:
+            report.converted.append(name)
             continue
-        try:
-            write_episode(open_reader(Path(recording), reader_format, topics), folder, stamp)
-        except CaptureError as error:
-            logger.warning("%s: cannot be converted: %s", name, error)
-            report.failures.append((name, str(error)))
-            if (folder / SOURCE_STAMP).is_file():  # an earlier conversion of what is now a bad recording
-                shutil.rmtree(folder)
-            continue
-        report.converted.append(name)
-        report.folders.append(folder)
+        logger.warning("%s: cannot be converted: %s", name, error)
+        report.failures.append((name, error))
+        if (folder / SOURCE_STAMP).is_file():  # an earlier conversion of what is now a bad recording
+            shutil.rmtree(folder)
+    failed = {name for name, _ in report.failures}
+    report.folders = [destination / name for name in names if name not in failed]
     if prune:
         for stale in (p for p in destination.iterdir() if p.is_dir() and p.name not in names and (p / SOURCE_STAMP).is_file()):
             logger.info("removing %s: its recording is no longer in %s", stale.name, source)
