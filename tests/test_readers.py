@@ -252,6 +252,43 @@ def test_realsense_reports_a_frame_missing_from_the_recording(tmp_path: Path) ->
     assert reader.calibration().extra["dropped_frames"] == {"color": 1, "depth": 1}
 
 
+SLOW_READER = """
+import sys, time
+import numpy as np
+from pathlib import Path
+from ved_data.capture import CameraModel
+from ved_data.readers.base import Frame, StreamCalibration
+from ved_data.readers.realsense import RealSenseReader, write_recording
+
+class Synthetic:
+    source, name = Path("synthetic"), "synthetic"
+    def calibration(self):
+        return StreamCalibration(CameraModel(width=64, height=48, fx=50, fy=50, cx=31.5, cy=23.5), 0.001, 30.0, {})
+    def frames(self):
+        for i in range(40):  # more than a sensor's frame pool (16)
+            yield Frame(timestamp=i / 30, depth=np.full((48, 64), 500 + i, np.uint16), color=np.full((48, 64, 3), i, np.uint8))
+
+path = Path(sys.argv[1])
+write_recording(Synthetic(), path)
+reader = RealSenseReader(path)
+count = 0
+for frame in reader.frames():
+    assert frame.depth[0, 0] == 500 + count
+    time.sleep(0.01)  # slower than the playback: it must wait for the reader, not drop or hang
+    count += 1
+print(count, reader.calibration().extra["dropped_frames"])
+"""
+
+
+def test_realsense_playback_waits_for_a_slow_reader(tmp_path: Path) -> None:
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", SLOW_READER, str(tmp_path / "long.db3")], capture_output=True, text=True,
+                          timeout=120)  # a separate process: a regression would hang, not fail
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split("\n")[0] == "40 {'color': 0, 'depth': 0}"
+
+
 def test_realsense_depth_in_another_geometry_is_aligned_by_the_sdk(tmp_path: Path) -> None:
     color = example(2).calibration().camera
     half = CameraModel(width=color.width // 2, height=color.height // 2, fx=color.fx / 2, fy=color.fy / 2,

@@ -22,7 +22,9 @@ The SDK's recorder writes ROS 1 `.bag` files (SDK ≤ 2.56) or, since 2.57, a RO
 from __future__ import annotations
 
 import logging
+import queue
 import sqlite3
+import threading
 from pathlib import Path
 from typing import Iterator
 
@@ -38,8 +40,8 @@ logger = logging.getLogger(__name__)
 FORMAT = "realsense"
 SUFFIXES = (".bag", ".db3")
 TOPIC_PREFIX = "/device_0/"
-QUEUE_FRAMES = 64  # frames the playback may run ahead of the reader
-POLL_MS = 200
+QUEUE_FRAMES = 8  # frames the playback may run ahead of the reader (fewer than a sensor's frame pool, 16)
+POLL_S = 0.2
 
 
 def _db3_topics(path: Path) -> list[str]:
@@ -146,11 +148,24 @@ class RealSenseReader:
         return data.copy() if code is None else cv2.cvtColor(data, code)
 
     def _played_frames(self) -> Iterator:
-        """Every recorded colour and depth frame, in recording order, with drop / repeat counts."""
+        """Every recorded colour and depth frame, in recording order, with drop / repeat counts.
+
+        The sensors hand their frames to a small bounded Python queue from the SDK's thread: when
+        the reader is slower than the playback, `put` blocks that thread (releasing the GIL) and
+        the playback waits. With an SDK `frame_queue` instead, a reader slower than the playback hung
+        for good once the queued frames exhausted the sensors' frame pools (observed: the reading
+        thread never got the GIL back from a sleep).
+        """
         rs = self._rs
         playback = self._device.as_playback()
         playback.set_real_time(False)
-        queue = rs.frame_queue(QUEUE_FRAMES, keep_frames=True)
+        played: queue.Queue = queue.Queue(maxsize=QUEUE_FRAMES)
+        closing = threading.Event()
+
+        def receive(frame) -> None:
+            if not closing.is_set():
+                played.put(frame)
+
         sensors = [(self._color_sensor, self._color_profile), (self._depth_sensor, self._depth_profile)]
         last = {"color": None, "depth": None}
         for sensor, profile in sensors:
@@ -158,12 +173,13 @@ class RealSenseReader:
         # Playback begins when the first sensor starts: paused, the second one misses nothing.
         playback.pause()
         for sensor, _ in sensors:
-            sensor.start(queue)
+            sensor.start(receive)
         playback.resume()
         try:
             while True:
-                ok, frame = queue.try_wait_for_frame(POLL_MS)
-                if not ok:
+                try:
+                    frame = played.get(timeout=POLL_S)
+                except queue.Empty:
                     if playback.current_status() == rs.playback_status.stopped:
                         return
                     continue
@@ -178,6 +194,12 @@ class RealSenseReader:
                 last[kind] = number
                 yield kind, frame
         finally:
+            closing.set()  # a callback blocked on the full queue returns once it is drained
+            while True:
+                try:
+                    played.get_nowait()
+                except queue.Empty:
+                    break
             for sensor, _ in sensors:
                 sensor.stop()
             for sensor, _ in sensors:
