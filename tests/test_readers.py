@@ -171,6 +171,76 @@ def test_ros2_jpeg_colour_is_passed_through_as_the_bag_holds_it(kinect, kinect_f
     assert frame.color_jpeg == kinect_frame.color_jpeg and np.array_equal(frame.depth, kinect_frame.depth)
 
 
+def _write_unregistered_bag(path: Path, with_tf: bool = True) -> None:
+    """Colour from the example and depth from a second, half-resolution camera 5 cm to its right
+    (a 0.8 m plane), with both CameraInfos and the depth -> colour pose in /tf_static: a raw bag
+    recorded without `align_depth`."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    t = store.types
+    colour = example(2)
+    cam = colour.calibration().camera
+
+    def info(header, width, height, fx, cx, cy):
+        return t["sensor_msgs/msg/CameraInfo"](
+            header=header, height=height, width=width, distortion_model="plumb_bob", d=np.zeros(5),
+            k=np.array([fx, 0, cx, 0, fx, cy, 0, 0, 1.0]), r=np.eye(3).reshape(-1), p=np.zeros(12), binning_x=0, binning_y=0,
+            roi=t["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
+
+    with Writer(path, version=9) as writer:
+        topics = {"/camera/color/image_raw": "sensor_msgs/msg/Image", "/camera/color/camera_info": "sensor_msgs/msg/CameraInfo",
+                  "/camera/depth/image_rect_raw": "sensor_msgs/msg/Image", "/camera/depth/camera_info": "sensor_msgs/msg/CameraInfo",
+                  "/tf_static": "tf2_msgs/msg/TFMessage"}
+        connections = {topic: writer.add_connection(topic, kind, typestore=store) for topic, kind in topics.items()}
+
+        def write(topic, nanos, message):
+            writer.write(connections[topic], nanos, store.serialize_cdr(message, message.__msgtype__))
+
+        if with_tf:
+            pose = t["geometry_msgs/msg/TransformStamped"](
+                header=t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=0, nanosec=0),
+                                                frame_id="camera_color_optical_frame"),
+                child_frame_id="camera_depth_optical_frame",
+                transform=t["geometry_msgs/msg/Transform"](translation=t["geometry_msgs/msg/Vector3"](x=0.05, y=0.0, z=0.0),
+                                                            rotation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)))
+            write("/tf_static", 0, t["tf2_msgs/msg/TFMessage"](transforms=[pose]))
+        for index, frame in enumerate(colour.frames()):
+            nanos = int(round(frame.timestamp * 1e9)) + 1
+            stamp = t["builtin_interfaces/msg/Time"](sec=nanos // 10**9, nanosec=nanos % 10**9)
+            color_header = t["std_msgs/msg/Header"](stamp=stamp, frame_id="camera_color_optical_frame")
+            depth_header = t["std_msgs/msg/Header"](stamp=stamp, frame_id="camera_depth_optical_frame")
+            rgb = np.ascontiguousarray(frame.rgb())
+            depth = np.full((cam.height // 2, cam.width // 2), 800, dtype="<u2")
+            write("/camera/color/image_raw", nanos, t["sensor_msgs/msg/Image"](
+                header=color_header, height=cam.height, width=cam.width, encoding="rgb8", is_bigendian=0, step=cam.width * 3,
+                data=rgb.reshape(-1)))
+            write("/camera/color/camera_info", nanos, info(color_header, cam.width, cam.height, cam.fx, cam.cx, cam.cy))
+            write("/camera/depth/image_rect_raw", nanos, t["sensor_msgs/msg/Image"](
+                header=depth_header, height=depth.shape[0], width=depth.shape[1], encoding="16UC1", is_bigendian=0,
+                step=depth.shape[1] * 2, data=depth.reshape(-1).view(np.uint8)))
+            write("/camera/depth/camera_info", nanos, info(depth_header, depth.shape[1], depth.shape[0], cam.fx / 2,
+                                                           (cam.cx + 0.5) / 2 - 0.5, (cam.cy + 0.5) / 2 - 0.5))
+
+
+def test_ros_depth_in_its_own_camera_is_registered_with_its_camera_info_and_tf(tmp_path: Path) -> None:
+    _write_unregistered_bag(tmp_path / "raw_bag")
+    reader = RosBagReader(tmp_path / "raw_bag")
+    assert reader.topics["depth"] == "/camera/depth/image_rect_raw"
+    frames = list(reader.frames())
+    assert len(frames) == 2 and reader.calibration().extra["depth_registered_by"].startswith("ved-data")
+    depth = frames[0].depth
+    fx = example().calibration().camera.fx
+    shift = fx * 0.05 / 0.8  # 37.5 px: the depth camera sits 5 cm right of colour, the plane 0.8 m away
+    assert depth.shape == (480, 640)
+    assert not depth[:, : int(shift) - 2].any()  # nothing seen there by the depth camera
+    assert set(np.unique(depth[:, int(shift) + 2:])) == {800}
+    _write_unregistered_bag(tmp_path / "no_tf", with_tf=False)
+    with pytest.raises(CaptureError, match="no TF path from the depth frame 'camera_depth_optical_frame' to the colour frame"):
+        list(RosBagReader(tmp_path / "no_tf").frames())
+
+
 def test_ros1_bag_round_trip(tmp_path: Path) -> None:
     bag = tmp_path / "example.bag"
     write_bag(example(), bag, ros=1)

@@ -9,9 +9,11 @@ distortion). Quirks:
   `aligned_depth_to_color` topic wins over raw depth, its `camera_info` beside the colour topic);
   otherwise `--topic color=... --topic depth=... --topic info=...` chooses. A named topic that is
   not in the bag is an error that lists the bag's image topics.
-- Depth must already be registered to colour (same size as colour): a bag carries no factory
-  calibration between the two sensors, and its TF tree is not read. RealSense's
-  `aligned_depth_to_color` topics are.
+- Depth already registered to colour (same size and frame id, e.g. RealSense's
+  `aligned_depth_to_color`) is used as it is. Depth in its own camera is registered into colour
+  (`ved_data.geometry.registration`) with the depth topic's `CameraInfo` and the depth → colour
+  pose composed from the bag's `/tf_static` and `/tf` messages; without a TF path between the
+  two frames the bag fails with the frames it has.
 - Frames are paired by header stamp within a tolerance, streaming; timestamps are the colour
   header stamps relative to the first, the first's absolute time kept as `start_time_unix`.
 """
@@ -27,6 +29,7 @@ import numpy as np
 
 from ved_data.capture import CameraModel, Distortion
 from ved_data.errors import CaptureError
+from ved_data.geometry.registration import register_depth
 from ved_data.readers.base import DEFAULT_PAIR_TOLERANCE_S, Frame, StreamCalibration, StreamPairer, require
 
 logger = logging.getLogger(__name__)
@@ -40,6 +43,8 @@ COLOR_CONVERSIONS = {"rgb8": None, "bgr8": cv2.COLOR_BGR2RGB, "rgba8": cv2.COLOR
                      "mono8": cv2.COLOR_GRAY2RGB}
 OPENCV_DISTORTION_MODELS = ("plumb_bob", "rational_polynomial")  # the ROS names of OpenCV's own model
 PLACEHOLDER_FPS = 30.0
+TOPIC_KINDS = ("color", "depth", "info", "depth_info")
+TF_TYPES = {"tf2_msgs/msg/TFMessage", "tf2_msgs/TFMessage"}
 REALSENSE_TOPIC_PREFIX = "/device_0/"  # what the RealSense SDK's recorder writes (ved_data.readers.realsense)
 
 
@@ -112,8 +117,8 @@ def choose_topics(types: dict[str, str], chosen: dict[str, str], source: Path) -
     """
     infos = sorted(t for t, m in types.items() if m in INFO_TYPES)
     images = sorted(t for t, m in types.items() if m in IMAGE_TYPES | COMPRESSED_TYPES)
-    unknown = set(chosen) - {"color", "depth", "info"}
-    require(not unknown, f"unknown topic kind(s) {sorted(unknown)}: use color=, depth=, info=", source)
+    unknown = set(chosen) - set(TOPIC_KINDS)
+    require(not unknown, f"unknown topic kind(s) {sorted(unknown)}: use {', '.join(k + '=' for k in TOPIC_KINDS)}", source)
     for kind, topic in chosen.items():
         require(topic in types, f"topic {topic!r} ({kind}) is not in the bag; its image topics are {images}, "
                 f"camera-info topics {infos}", source)
@@ -169,22 +174,24 @@ class RosBagReader:
             else:
                 raise CaptureError(f"missing calibration: camera-info topic {self.topics['info']!r} holds no message",
                                    path=self.source)
-        K = np.asarray(_field(info, "k", "K"), dtype=np.float64).reshape(3, 3)
-        coeffs = [float(c) for c in _field(info, "d", "D")]
-        require(K[0, 0] > 0 and K[1, 1] > 0, f"camera info on {self.topics['info']!r} has no focal length (K = {K.tolist()})",
-                self.source)
-        model = info.distortion_model
-        require(not any(coeffs) or model in OPENCV_DISTORTION_MODELS, f"camera info on {self.topics['info']!r} uses the "
-                f"{model!r} distortion model; supported: {', '.join(OPENCV_DISTORTION_MODELS)}", self.source)
-        distortion = Distortion(coeffs=(coeffs + [0.0] * 4)[: max(4, len(coeffs))]) if any(coeffs) else None
-        camera = CameraModel(width=int(info.width), height=int(info.height), fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2],
-                             distortion=distortion)
+        camera = self._camera_model(info, self.topics["info"])
         extra = {"source_format": FORMAT_ROS2 if is_ros2_bag(self.source) else FORMAT_ROS1,
                  "topics": dict(self.topics), "frame_id": info.header.frame_id}
         # A bag declares no frame rate: this placeholder is replaced by the median frame interval once
         # `frames` has streamed the recording (before the converter writes capture.json).
         self._calibration = StreamCalibration(camera, DEPTH_SCALE_M, PLACEHOLDER_FPS, extra)
         return self._calibration
+
+    def _camera_model(self, info, topic: str) -> CameraModel:
+        K = np.asarray(_field(info, "k", "K"), dtype=np.float64).reshape(3, 3)
+        coeffs = [float(c) for c in _field(info, "d", "D")]
+        require(K[0, 0] > 0 and K[1, 1] > 0, f"camera info on {topic!r} has no focal length (K = {K.tolist()})", self.source)
+        model = info.distortion_model
+        require(not any(coeffs) or model in OPENCV_DISTORTION_MODELS, f"camera info on {topic!r} uses the "
+                f"{model!r} distortion model; supported: {', '.join(OPENCV_DISTORTION_MODELS)}", self.source)
+        distortion = Distortion(coeffs=(coeffs + [0.0] * 4)[: max(4, len(coeffs))]) if any(coeffs) else None
+        return CameraModel(width=int(info.width), height=int(info.height), fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2],
+                           distortion=distortion)
 
     def _color(self, message, msgtype: str, index: int) -> tuple[np.ndarray | None, bytes | None]:
         if msgtype in COMPRESSED_TYPES:
@@ -222,12 +229,69 @@ class RosBagReader:
         metres = np.nan_to_num(self._pixels(message, np.float32, 1, index).astype(np.float32), nan=0.0, posinf=0.0)
         return np.clip(np.rint(metres / DEPTH_SCALE_M), 0, np.iinfo(np.uint16).max).astype(np.uint16)
 
+    def _registration(self, reader, depth_msg, color_msg, shape: tuple[int, int], index: int) -> tuple:
+        """What `register_depth` needs for a depth topic in its own camera: its CameraInfo and the TF between the two.
+
+        The depth camera's intrinsics come from the `CameraInfo` beside the depth topic (or
+        `--topic depth_info=...`), the depth → colour transform from `/tf_static` and `/tf`.
+        """
+        infos = sorted(t for t, m in self._types.items() if m in INFO_TYPES)
+        topic = self.topics.get("depth_info")
+        if topic is None:
+            namespace = _without_compressed(self.topics["depth"]).rsplit("/", 1)[0]
+            beside = [t for t in infos if t.rsplit("/", 1)[0] == namespace]
+            require(bool(beside), f"depth on {self.topics['depth']!r} is {shape[1]}x{shape[0]} in frame "
+                    f"{depth_msg.header.frame_id!r}, not registered to colour, and no CameraInfo lies beside it "
+                    f"(camera-info topics: {infos}); name one with --topic depth_info=TOPIC, or use an aligned depth topic",
+                    self.source, index)
+            topic = beside[0]
+        depth_camera = self._camera_model(self._first_message(reader, topic), topic).intrinsics()
+        require(depth_camera.shape == shape, f"CameraInfo {topic!r} is {depth_camera.width}x{depth_camera.height} but the "
+                f"depth images are {shape[1]}x{shape[0]}", self.source, index)
+        T = self._transform(reader, depth_msg.header.frame_id, color_msg.header.frame_id, index)
+        return depth_camera, self.calibration().camera.intrinsics(), T, DEPTH_SCALE_M
+
+    def _first_message(self, reader, topic: str):
+        connections = [c for c in reader.connections if c.topic == topic]
+        for connection, _, raw in reader.messages(connections=connections):
+            return reader.deserialize(raw, connection.msgtype)
+        raise CaptureError(f"missing calibration: camera-info topic {topic!r} holds no message", path=self.source)
+
+    def _transform(self, reader, source_frame: str, target_frame: str, index: int) -> np.ndarray:
+        """4x4 mapping `source_frame` points into `target_frame`, composed from the bag's TF messages."""
+        from scipy.spatial.transform import Rotation
+
+        edges: dict[str, dict[str, np.ndarray]] = {}
+        connections = [c for c in reader.connections if c.msgtype in TF_TYPES]
+        for connection, _, raw in reader.messages(connections=connections):
+            for item in reader.deserialize(raw, connection.msgtype).transforms:
+                t, q = item.transform.translation, item.transform.rotation
+                T = np.eye(4)
+                T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+                T[:3, 3] = [t.x, t.y, t.z]
+                parent, child = item.header.frame_id.lstrip("/"), item.child_frame_id.lstrip("/")
+                edges.setdefault(parent, {}).setdefault(child, T)  # T_parent_child
+                edges.setdefault(child, {}).setdefault(parent, np.linalg.inv(T))
+        start, goal = source_frame.lstrip("/"), target_frame.lstrip("/")
+        paths = {goal: np.eye(4)}  # frame -> T_goal_frame, grown outwards from the goal
+        frontier = [goal]
+        while frontier and start not in paths:
+            frame = frontier.pop(0)
+            for neighbour, T_frame_neighbour in edges.get(frame, {}).items():
+                if neighbour not in paths:
+                    paths[neighbour] = paths[frame] @ T_frame_neighbour
+                    frontier.append(neighbour)
+        require(start in paths, f"no TF path from the depth frame {source_frame!r} to the colour frame {target_frame!r} "
+                f"in the bag's /tf and /tf_static (frames: {sorted(edges)})", self.source, index)
+        return paths[start]
+
     def frames(self) -> Iterator[Frame]:
         calibration = self.calibration()
         size = (calibration.camera.height, calibration.camera.width)
         pairer = StreamPairer(self.tolerance)
         first: float | None = None
         stamps: list[float] = []  # one float a frame, for the frame rate
+        registration = None  # (depth camera, colour camera, T_color_depth, scale) once depth proves unregistered
         count = 0
         try:
             with self._reader_cls([self.source]) as reader:
@@ -241,9 +305,11 @@ class RosBagReader:
                     stamp, (color_msg, color_type), (depth_msg, _) = pair
                     color, jpeg = self._color(color_msg, color_type, count)
                     depth = self._depth(depth_msg, count)
-                    require(depth.shape == size, f"depth on {self.topics['depth']!r} is {depth.shape[1]}x{depth.shape[0]} but "
-                            f"colour is {size[1]}x{size[0]}: depth must be registered to colour (use an aligned depth topic)",
-                            self.source, count)
+                    if depth.shape != size or depth_msg.header.frame_id != color_msg.header.frame_id:
+                        if registration is None:
+                            registration = self._registration(reader, depth_msg, color_msg, depth.shape, count)
+                            calibration.extra["depth_registered_by"] = "ved-data (depth CameraInfo + TF)"
+                        depth = register_depth(depth, *registration)
                     first = stamp if first is None else first
                     stamps.append(stamp)
                     yield Frame(timestamp=stamp - first, depth=depth, color=color, color_jpeg=jpeg)
