@@ -316,9 +316,9 @@ def test_synthetic_frame_with_hand_mask_matches_open3d() -> None:
 
 def test_benchmark_helper_reports_both_paths(tum_frame) -> None:
     color, depth = tum_frame
-    figures = benchmark_canonical_vs_open3d(color, depth, TUM_INTRINSICS, TUM_WORKSPACE, 0.02, repeats=1)
-    assert figures["ours_ms"] > 0 and figures["open3d_ms"] > 0
-    assert figures["ratio_vs_open3d"] == pytest.approx(figures["open3d_ms"] / figures["ours_ms"])
+    figures = benchmark_canonical_vs_open3d(color, depth, TUM_INTRINSICS, TUM_WORKSPACE, 0.02, repeats=2)
+    assert 0 < figures["ours_min_ms"] <= figures["ours_ms"] and 0 < figures["open3d_min_ms"] <= figures["open3d_ms"]
+    assert figures["ratio_vs_open3d"] == pytest.approx(figures["open3d_min_ms"] / figures["ours_min_ms"])
     assert figures["voxels_ours"] > 0 and figures["points_in_workspace"] >= figures["voxels_ours"]
 
 
@@ -333,3 +333,76 @@ def test_example_frame_matches_open3d_exactly(frame: int) -> None:
     theirs = open3d_scene_cloud(color, depth, episode.intrinsics, PAPER_WORKSPACE, PAPER_VOXEL_SIZE_M)
     assert len(ours[0]) > 10_000
     assert_same_voxels(ours, theirs)
+
+
+# --- the frame path's crop and keys -----------------------------------------------------------
+
+
+def test_crop_depth_interval_is_exactly_the_box_test_on_the_coordinate() -> None:
+    """The per-pixel depth interval holds exactly the float32 depths whose coordinate, computed as
+    Open3D does ((u - cx) * z / fx in float64), lies in [low, high] — checked one ulp either side."""
+    from ved_data.geometry.pointcloud import _depth_interval
+
+    rng = np.random.default_rng(3)
+    offset = np.concatenate([np.arange(-320, 320) + 0.5, [0.0], rng.normal(0, 200, 64)])
+    low, high, focal = -1.0, 1.2, 525.0
+    first, last = _depth_interval(offset, focal, low, high)
+    probes = [first, last, np.nextafter(first, np.float32(0)), np.nextafter(last, np.float32(np.inf)),
+              rng.uniform(0.01, 6, offset.shape).astype(np.float32)]
+    for z in probes:
+        z = np.where(np.isfinite(z) & (z > 0), z, np.float32(1.0)).astype(np.float32)
+        x = offset * z.astype(np.float64) / focal
+        np.testing.assert_array_equal((z >= first) & (z <= last), (x >= low) & (x <= high))
+
+
+def test_points_exactly_on_the_box_faces_are_cropped_as_open3d_does() -> None:
+    """Round intrinsics and depths exact in binary put pixels exactly on the box's faces: x = -1.0 m
+    at u = 57 for z = 2 m, y = 0.9 m on row 397 for z = 3 m (also the box's far face). The frame
+    path's crop (a depth interval per pixel) must keep exactly the points Open3D's crop keeps.
+    Compared point by point: on such data voxel faces are hit too, where Open3D's floor and our
+    face nudge legitimately differ."""
+    from ved_data.geometry.pointcloud import frame_grid
+
+    K = TUM_INTRINSICS
+    depth_by_row = np.array([2.0, 1.5, 3.0, 2.5, 1.75], dtype=np.float32)[np.arange(K.height) % 5]
+    depth = np.ascontiguousarray(np.broadcast_to(depth_by_row[:, None], K.shape))
+    x = (np.arange(K.width) - K.cx)[None, :] * depth.astype(np.float64) / K.fx
+    y = (np.arange(K.height) - K.cy)[:, None] * depth.astype(np.float64) / K.fy
+    assert (x == -1.0).sum() > 50 and (y == 0.9).sum() > 500  # the case under test does occur
+    box = WorkspaceBox(min=(-1.0, -0.8, 1.4), max=(1.2, 0.9, 3.0))
+    grid = frame_grid(K, box, 0.01)
+    kept = (depth >= grid.z_low) & (depth <= grid.z_high)
+    ours = deproject_depth(depth, K)[kept]
+    rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+        o3d.geometry.Image(np.zeros((*K.shape, 3), np.uint8)), o3d.geometry.Image(depth),
+        depth_scale=1.0, depth_trunc=float(np.inf), convert_rgb_to_intensity=False)
+    pinhole = o3d.camera.PinholeCameraIntrinsic(K.width, K.height, K.fx, K.fy, K.cx, K.cy)
+    cloud = o3d.geometry.PointCloud.create_from_rgbd_image(rgbd, pinhole)
+    theirs = np.asarray(cloud.crop(o3d.geometry.AxisAlignedBoundingBox(box.min_array, box.max_array)).points)
+    assert len(ours) == len(theirs) > 100_000
+    np.testing.assert_array_equal(np.unique(ours, axis=0), np.unique(theirs, axis=0))
+
+
+def test_non_finite_depth_is_no_reading(tum_frame) -> None:
+    color, depth = tum_frame
+    broken = depth.copy()
+    broken[::7, ::5] = np.nan
+    broken[3::11, ::3] = np.inf
+    ours = canonical_scene_cloud(color, broken, TUM_INTRINSICS, None, TUM_WORKSPACE, 0.02)
+    theirs = open3d_scene_cloud(color, np.nan_to_num(broken, posinf=0.0), TUM_INTRINSICS, TUM_WORKSPACE, 0.02)
+    assert len(ours[0]) == len(theirs[0])
+    assert_same_voxels(ours, theirs)
+
+
+def test_frame_path_with_distortion_voxelizes_the_undistorted_points(tum_frame) -> None:
+    """With lens distortion every pixel has its own ray: the frame path must give the voxels of
+    the float64 points ray * z cropped to the box (Open3D has no distortion to compare with)."""
+    color, depth = tum_frame
+    K = CameraIntrinsics(640, 480, 517.3, 516.5, 318.6, 255.3, distortion=(0.26, -0.95, -0.005, 0.002, 1.16))
+    ours = canonical_scene_cloud(color, depth, K, None, TUM_WORKSPACE, PAPER_VOXEL_SIZE_M)
+    points = deproject_depth(depth, K).reshape(-1, 3)
+    kept = (points[:, 2] > 0) & TUM_WORKSPACE.contains(points)
+    reference = voxel_average_columns(*points[kept].T, tuple(color.reshape(-1, 3)[kept].T / 255.0),
+                                      PAPER_VOXEL_SIZE_M, TUM_WORKSPACE.min_array)
+    assert len(ours[0]) == len(reference[0]) > 10_000
+    assert_same_voxels(ours, reference)

@@ -2,7 +2,8 @@
 and the training loader on stored clouds against rebuilding clouds from RGB-D every epoch.
 
 - ratio_vs_open3d: per-frame time of Open3D's path (`create_from_rgbd_image` → `crop` →
-  `voxel_down_sample`) over ours (`canonical_scene_cloud`), same frames, same run, one process;
+  `voxel_down_sample`, points and colours read back) over ours (`canonical_scene_cloud`), same
+  frames, same run, one process, the two alternating, best of 7 each per frame, median over frames;
   `ratio_vs_open3d_1280x720` the same on those frames resized to the D415's 1280x720 (nearest
   neighbour, intrinsics scaled with them: the same scene seen by 3x the pixels).
 - export_fps: frames / seconds of the export stage (LeRobot writer incl. video encoding).
@@ -56,7 +57,10 @@ def _time_per_call(fn, calls: int) -> float:
     return (time.perf_counter() - start) / calls
 
 
-def bench_canonical(raw_root: Path, frames: int = 10, loader_samples: int = 100, workdir: Path | None = None) -> dict[str, Any]:
+def bench_clouds(raw_root: Path, frames: int = 10, repeats: int = 7) -> dict[str, Any]:
+    """Per-frame cloud time of ours vs Open3D's path on `frames` frames of the first episode, at its
+    size and at 1280x720: best of `repeats` alternating runs per frame (see
+    `benchmark_canonical_vs_open3d`), ratio = median over frames of the per-frame ratios."""
     recipe = load_recipe("pour_balls")
     workspace = WorkspaceBox(tuple(recipe.workspace.min), tuple(recipe.workspace.max))
     episode = open_episode(discover_episodes(raw_root)[0])
@@ -68,10 +72,17 @@ def bench_canonical(raw_root: Path, frames: int = 10, loader_samples: int = 100,
             color, depth, intrinsics = episode.read_color(int(i)), episode.read_depth_m(int(i)), episode.intrinsics
             if size is not None:
                 color, depth, intrinsics = _resized(color, depth, intrinsics, size)
-            per_frame.append(benchmark_canonical_vs_open3d(color, depth, intrinsics, workspace, recipe.cloud.voxel_size, repeats=5))
-        figures[f"canonical_ms_per_frame{suffix}"] = float(np.median([f["ours_ms"] for f in per_frame]))
-        figures[f"open3d_ms_per_frame{suffix}"] = float(np.median([f["open3d_ms"] for f in per_frame]))
-        figures[f"ratio_vs_open3d{suffix}"] = figures[f"open3d_ms_per_frame{suffix}"] / figures[f"canonical_ms_per_frame{suffix}"]
+            per_frame.append(benchmark_canonical_vs_open3d(color, depth, intrinsics, workspace, recipe.cloud.voxel_size, repeats=repeats))
+        figures[f"canonical_ms_per_frame{suffix}"] = float(np.median([f["ours_min_ms"] for f in per_frame]))
+        figures[f"open3d_ms_per_frame{suffix}"] = float(np.median([f["open3d_min_ms"] for f in per_frame]))
+        figures[f"ratio_vs_open3d{suffix}"] = float(np.median([f["ratio_vs_open3d"] for f in per_frame]))
+    figures["open3d_omp_num_threads"] = per_frame[-1]["open3d_omp_num_threads"]
+    return figures
+
+
+def bench_canonical(raw_root: Path, frames: int = 10, loader_samples: int = 100, workdir: Path | None = None) -> dict[str, Any]:
+    figures = bench_clouds(raw_root, frames)
+    episode = open_episode(discover_episodes(raw_root)[0])
 
     with tempfile.TemporaryDirectory(dir=workdir) as tmp:
         ws = Path(tmp) / "ws"

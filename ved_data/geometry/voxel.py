@@ -19,7 +19,7 @@ The workspace box lives here too because it is both the crop and the grid's anch
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -186,172 +186,57 @@ def voxel_average_columns(
     return xyz, averaged
 
 
-# Three 8-bit colour channels packed into one float64 weight, so one bincount sums all three:
-# 17 bits per channel keep every per-voxel channel sum exact for up to 514 points per voxel, and
-# the 51-bit total fits float64's 53-bit mantissa exactly. Busier voxels fall back to 3 bincounts.
-_RGB_PACK_BITS = 17
-_RGB_PACK_MAX_POINTS = (2**_RGB_PACK_BITS - 1) // 255
-# `rgb_lanes` holds each channel in a 16-bit lane of one uint64: a run's lane sums stay exact
-# (no carry into the next lane) while the run has at most this many points.
-_LANE_BITS = 16
-_LANE_MAX_POINTS = (2**_LANE_BITS - 1) // 255
-# A scratch table with one int32 slot per cell of the workspace grid (32 MB for the paper's
-# 200 x 200 x 200 cells), reused across frames: numbering a frame's voxels through it is two
-# scatters and two gathers, with no sort or hash over the points.
-_cell_table: dict[int, np.ndarray] = {}
-
-
-def _cell_scratch(n_cells: int) -> np.ndarray:
-    table = _cell_table.get(n_cells)
-    if table is None:
-        _cell_table.clear()
-        table = _cell_table[n_cells] = np.empty(n_cells, dtype=np.int32)
-    return table
-
-
-def rgb_lanes(color: np.ndarray) -> np.ndarray:
-    """(H*W,) uint64: each pixel's r, g, b (and 255) in 16-bit lanes, so that one integer sum adds
-    all three channels (see `voxel_average_pixels`). (H, W, 3) uint8 in, OpenCV does the widening."""
-    import cv2
-
-    rgba = cv2.cvtColor(np.ascontiguousarray(color), cv2.COLOR_RGB2RGBA)
-    return rgba.astype(np.uint16).reshape(-1).view(np.uint64)
-
-
 def grid_cells(voxel_size: float, workspace: WorkspaceBox) -> list[int]:
     """Voxels along x, y, z of the workspace grid (the max face included)."""
     return [int(np.floor((hi - lo) / voxel_size + FACE_SNAP_VOXELS)) + 1
             for lo, hi in zip(workspace.min_array, workspace.max_array)]
 
 
-def _cell_index(coordinate: np.ndarray, voxel_size: float, origin: float) -> np.ndarray:
-    """(N,) int32 voxel index along one axis of points inside the box (>= origin).
-
-    floor((p - origin) / voxel + FACE_SNAP_VOXELS) written as p * (1/voxel) + const and
-    truncated: the two forms differ by ~1e-13 voxel, far inside the 1e-9 face nudge, and for
-    points in the box the value is positive, so truncation is the floor. Values of points outside
-    the box are meaningless (NaN included) and replaced by the caller.
-    """
-    scaled = coordinate * (1.0 / voxel_size)
-    scaled += FACE_SNAP_VOXELS - origin / voxel_size
-    with np.errstate(invalid="ignore"):
-        return scaled.astype(np.int32)
-
-
-@dataclass
-class VoxelRuns:
-    """Runs of neighbouring pixels that share a voxel, summed: what a frame's cloud is reduced to
-    before voxels are numbered. Built chunk by chunk (`add_pixels`), so every per-pixel pass works
-    on a slice of the frame that stays in the CPU cache; `means` then works on runs only."""
-
-    voxel_size: float
-    workspace: WorkspaceBox
-    keys: list[np.ndarray] = field(default_factory=list)
-    counts: list[np.ndarray] = field(default_factory=list)
-    sums: list[np.ndarray] = field(default_factory=list)
-    lanes: list[np.ndarray] = field(default_factory=list)
-
-    def __post_init__(self) -> None:
-        _check_voxel_args(self.voxel_size, self.workspace.min_array)
-        self.cells = grid_cells(self.voxel_size, self.workspace)
-        self.n_cells = self.cells[0] * self.cells[1] * self.cells[2]
-        if self.n_cells >= _INT32_KEY_LIMIT:
-            raise PointCloudError(f"the workspace holds {self.n_cells} voxels of {self.voxel_size} m, more than this grid handles")
-
-    def add_pixels(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, inside: np.ndarray, lanes: np.ndarray) -> None:
-        """Sum the runs of equal voxel keys among (N,) points given in pixel order.
-
-        x, y, z: float64 metres; inside: bool, the points that count (in the box); lanes: uint64
-        colours from `rgb_lanes`. Runs are cut every `_LANE_MAX_POINTS` points so that a run's
-        lane sums never carry into the next lane.
-        """
-        n = len(x)
-        if n == 0:
-            return
-        origin = self.workspace.min_array
-        key = _cell_index(x, self.voxel_size, float(origin[0]))
-        key *= self.cells[1]
-        key += _cell_index(y, self.voxel_size, float(origin[1]))
-        key *= self.cells[2]
-        key += _cell_index(z, self.voxel_size, float(origin[2]))
-        key[~inside] = self.n_cells  # one sentinel cell for the points outside the box
-        boundary = np.empty(n, dtype=bool)
-        boundary[0] = True
-        np.not_equal(key[1:], key[:-1], out=boundary[1:])
-        boundary[::_LANE_MAX_POINTS] = True
-        starts = np.flatnonzero(boundary)
-        ends = np.empty_like(starts)
-        ends[:-1] = starts[1:] - 1
-        ends[-1] = n - 1
-        self.keys.append(key[starts])
-        self.counts.append(ends - starts + 1)
-        self.sums.append(np.stack([_run_sums(c, ends) for c in (x, y, z)], axis=1))
-        self.lanes.append(_run_sums(lanes, ends))  # uint64 wraps modulo 2**64: differences stay exact
-
-    def means(self) -> tuple[np.ndarray, np.ndarray]:
-        """xyz (M, 3) float64 mean per voxel, sorted by voxel key; rgb (M, 3) float64 in [0, 255]."""
-        if not self.keys:
-            return np.zeros((0, 3)), np.zeros((0, 3))
-        run_key = np.concatenate(self.keys)
-        run_count = np.concatenate(self.counts).astype(np.float64)
-        sums = np.concatenate(self.sums)
-        lane_sums = np.concatenate(self.lanes)
-        # Number the distinct keys 0..M-1 in key order through the scratch table.
-        table = _cell_scratch(self.n_cells + 1)
-        order = np.arange(len(run_key), dtype=np.int32)
-        table[run_key] = order
-        keys = run_key[table[run_key] == order]  # one run per distinct key survives the scatter
-        keys.sort()
-        n_keys = len(keys)
-        voxels = n_keys - 1 if keys[-1] == self.n_cells else n_keys  # the sentinel sorts last
-        if voxels == 0:
-            return np.zeros((0, 3)), np.zeros((0, 3))
-        table[keys] = np.arange(n_keys, dtype=np.int32)
-        group = table[run_key]
-
-        def total(weights: np.ndarray) -> np.ndarray:
-            return np.bincount(group, weights=weights, minlength=n_keys)[:voxels]
-
-        counts = total(run_count)
-        xyz = np.stack([total(sums[:, axis]) for axis in range(3)], axis=1) / counts[:, None]
-        low = np.uint64((1 << _LANE_BITS) - 1)
-        channels = [((lane_sums >> np.uint64(_LANE_BITS * c)) & low).astype(np.int64) for c in range(3)]
-        if counts.max() <= _RGB_PACK_MAX_POINTS:
-            # exact in float64: the packed value and every per-voxel sum stay below 2**51
-            packed = (channels[0] << (2 * _RGB_PACK_BITS)) + (channels[1] << _RGB_PACK_BITS) + channels[2]
-            packed_sums = total(packed.astype(np.float64)).astype(np.int64)
-            bits = (1 << _RGB_PACK_BITS) - 1
-            channel_sums = np.stack([packed_sums >> (2 * _RGB_PACK_BITS), (packed_sums >> _RGB_PACK_BITS) & bits,
-                                     packed_sums & bits], axis=1)
-        else:
-            channel_sums = np.stack([total(c.astype(np.float64)) for c in channels], axis=1)
-        return xyz, channel_sums / counts[:, None]
-
-
-def _run_sums(values: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    """Sums of `values` over consecutive runs ending at `ends` (inclusive): cumulative-sum differences."""
-    total = np.cumsum(values)[ends]
-    total[1:] -= total[:-1].copy()
-    return total
-
-
-def voxel_average_pixels(
-    x: np.ndarray,
-    y: np.ndarray,
-    z: np.ndarray,
-    inside: np.ndarray,
-    lanes: np.ndarray,
-    voxel_size: float,
-    workspace: WorkspaceBox,
+def voxel_means_of_runs(
+    keys: np.ndarray, counts: np.ndarray, sums: np.ndarray, drop_key: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Voxel means of points given in pixel (row-major) order, in one chunk (see `VoxelRuns`).
+    """Merge runs of points that share a voxel into one mean per voxel.
 
-    Same voxels and means as `voxel_average_columns` on the inside points (means to ~1e-11 m: the
-    cumulative sums round differently).
+    A frame's pixels arrive as runs (neighbouring pixels of one row in one voxel, already summed,
+    see `pointcloud.canonical_scene_cloud`); a voxel is the union of its runs over several rows.
+    The runs are sorted once by key (a composite int64 of key and run number, so the sort is
+    NumPy's fast radix-free integer sort) and every column of `sums` is totalled per voxel with
+    `np.bincount`.
+
+    Args:
+        keys: (R,) int linear voxel key of each run.
+        counts: (R,) points in each run.
+        sums: (F, R) float64 per-run sums of F quantities (one contiguous row each).
+        drop_key: the key of runs to leave out (the largest key: points outside the crop).
+
+    Returns:
+        keys (M,) sorted distinct kept keys, and (M, F) float64 means per voxel.
     """
-    runs = VoxelRuns(voxel_size, workspace)
-    runs.add_pixels(x, y, z, inside, lanes)
-    return runs.means()
+    n_runs = len(keys)
+    if n_runs == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, len(sums)))
+    shift = max(1, n_runs.bit_length())
+    composite = keys.astype(np.int64)
+    composite <<= shift
+    composite |= np.arange(n_runs)
+    composite.sort()
+    order = composite & ((1 << shift) - 1)
+    composite >>= shift  # the sorted keys
+    first = np.empty(n_runs, dtype=bool)
+    first[0] = True
+    np.not_equal(composite[1:], composite[:-1], out=first[1:])
+    group_sorted = np.cumsum(first, dtype=np.intp)
+    group_sorted -= 1
+    n_groups = int(group_sorted[-1]) + 1
+    voxels = n_groups - 1 if composite[-1] == drop_key else n_groups  # drop_key sorts last
+    group = np.empty(n_runs, dtype=np.intp)
+    group[order] = group_sorted
+    total_counts = np.bincount(group, counts, n_groups)[:voxels]
+    means = np.empty((voxels, len(sums)))
+    for column, run_sums in enumerate(sums):
+        means[:, column] = np.bincount(group, run_sums, n_groups)[:voxels]
+    means /= total_counts[:, None]
+    return composite[first][:voxels], means
 
 
 def voxel_downsample(
