@@ -181,12 +181,11 @@ def canonical_scene_cloud(
         depth_m = np.nan_to_num(depth_m, nan=0.0, posinf=0.0, neginf=0.0)
     runs = [grid.chunk_runs(color, depth_m, mask_remove, top) for top in range(0, intrinsics.height, grid.rows_per_chunk)]
     keys = np.concatenate([r[0] for r in runs])
-    counts = np.concatenate([r[1] for r in runs])
-    sums = np.concatenate([r[2] for r in runs], axis=1)
-    _, means = voxel_means_of_runs(keys, counts, sums, grid.outside_key)
+    sums = np.concatenate([r[1] for r in runs], axis=1)
+    means = voxel_means_of_runs(keys, sums, grid.outside_key)
     xyz = means[:, :3]
     xyz[:, :2] *= grid.voxel_size  # x and y were summed in voxel units
-    return xyz.astype(np.float32), (means[:, 3:] / COLOR_SCALE).astype(np.float32)
+    return xyz.astype(np.float32), (means[:, 3:] * (1.0 / COLOR_SCALE)).astype(np.float32)
 
 
 @functools.lru_cache(maxsize=FRAME_GRID_CACHE_SIZE)
@@ -249,9 +248,9 @@ class FrameGrid:
 
     def chunk_runs(
         self, color: np.ndarray, depth: np.ndarray, mask_remove: np.ndarray | None, top: int
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Runs of rows top.. top + rows_per_chunk: keys (R,) int32 (`outside_key` for cropped
-        pixels), counts (R,) and sums (6, R) float64 of x / voxel, y / voxel, z, r, g, b."""
+        pixels) and sums (7, R) float64: points, x / voxel, y / voxel, z, r, g, b."""
         bottom = min(self.height, top + self.rows_per_chunk)
         rows, n = bottom - top, (bottom - top) * self.width
         b = self._buffers().view(rows)
@@ -296,15 +295,16 @@ class FrameGrid:
         colour_prefix = cv2.integral(color[top:bottom].reshape(1, n, 3), b.prefix_rgb, sdepth=cv2.CV_32S)[1]
         # one 12-byte gather per bound fetches the three channels
         colour = np.diff(np.take(colour_prefix.view(_RGB_SUMS).reshape(-1), bounds).view(np.int32).reshape(-1, 3), axis=0)
-        run_sums = np.empty((6, len(starts)))
-        run_sums[0] = np.diff(np.take(sums[0], bounds))
-        run_sums[2] = np.diff(np.take(sums[1], bounds))
+        run_sums = np.empty((7, len(starts)))
+        run_sums[0] = np.diff(bounds)
+        run_sums[1] = np.diff(np.take(sums[0], bounds))
+        run_sums[3] = np.diff(np.take(sums[1], bounds))
         if self.y_per_row:
-            np.multiply(run_sums[2], np.take(self.y_factor_flat, starts + top * self.width), out=run_sums[1])
+            np.multiply(run_sums[3], np.take(self.y_factor_flat, starts + top * self.width), out=run_sums[2])
         else:
-            run_sums[1] = np.diff(np.take(sums[2], bounds))
-        run_sums[3:] = colour.T
-        return flat_key[starts], np.diff(bounds), run_sums
+            run_sums[2] = np.diff(np.take(sums[2], bounds))
+        run_sums[4:] = colour.T
+        return flat_key[starts], run_sums
 
 
 class _ChunkBuffers:

@@ -192,29 +192,26 @@ def grid_cells(voxel_size: float, workspace: WorkspaceBox) -> list[int]:
             for lo, hi in zip(workspace.min_array, workspace.max_array)]
 
 
-def voxel_means_of_runs(
-    keys: np.ndarray, counts: np.ndarray, sums: np.ndarray, drop_key: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Merge runs of points that share a voxel into one mean per voxel.
+def voxel_means_of_runs(keys: np.ndarray, sums: np.ndarray, drop_key: int) -> np.ndarray:
+    """Merge runs of points that share a voxel into one mean per voxel, in key order.
 
     A frame's pixels arrive as runs (neighbouring pixels of one row in one voxel, already summed,
     see `pointcloud.canonical_scene_cloud`); a voxel is the union of its runs over several rows.
-    The runs are sorted once by key (a composite int64 of key and run number, so the sort is
-    NumPy's fast radix-free integer sort) and every column of `sums` is totalled per voxel with
-    `np.bincount`.
+    The runs are sorted once by key (as one int64 of key and run number, NumPy's fast integer
+    sort) and every row of `sums` is totalled per voxel with `np.bincount`.
 
     Args:
         keys: (R,) int linear voxel key of each run.
-        counts: (R,) points in each run.
-        sums: (F, R) float64 per-run sums of F quantities (one contiguous row each).
+        sums: (1 + F, R) float64: the number of points of each run, then its sums of F quantities
+            (one contiguous row each).
         drop_key: the key of runs to leave out (the largest key: points outside the crop).
 
     Returns:
-        keys (M,) sorted distinct kept keys, and (M, F) float64 means per voxel.
+        (M, F) float64 mean of each quantity per voxel, rows in increasing key order.
     """
     n_runs = len(keys)
     if n_runs == 0:
-        return np.zeros(0, dtype=np.int64), np.zeros((0, len(sums)))
+        return np.zeros((0, len(sums) - 1))
     shift = max(1, n_runs.bit_length())
     composite = keys.astype(np.int64)
     composite <<= shift
@@ -225,18 +222,17 @@ def voxel_means_of_runs(
     first = np.empty(n_runs, dtype=bool)
     first[0] = True
     np.not_equal(composite[1:], composite[:-1], out=first[1:])
-    group_sorted = np.cumsum(first, dtype=np.intp)
+    group_sorted = np.cumsum(first, dtype=np.int32)
     group_sorted -= 1
     n_groups = int(group_sorted[-1]) + 1
     voxels = n_groups - 1 if composite[-1] == drop_key else n_groups  # drop_key sorts last
     group = np.empty(n_runs, dtype=np.intp)
     group[order] = group_sorted
-    total_counts = np.bincount(group, counts, n_groups)[:voxels]
-    means = np.empty((voxels, len(sums)))
-    for column, run_sums in enumerate(sums):
-        means[:, column] = np.bincount(group, run_sums, n_groups)[:voxels]
-    means /= total_counts[:, None]
-    return composite[first][:voxels], means
+    counts = np.bincount(group, sums[0], n_groups)[:voxels]
+    means = np.empty((len(sums) - 1, voxels))
+    for row, run_sums in enumerate(sums[1:]):
+        np.divide(np.bincount(group, run_sums, n_groups)[:voxels], counts, out=means[row])
+    return means.T
 
 
 def voxel_downsample(
