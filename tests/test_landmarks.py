@@ -28,6 +28,7 @@ from ved_data.perception.landmarks import (
     detect_image_hands,
     flag_reasons,
     handedness_from_world_landmarks,
+    merge_hands,
     real_handedness,
     select_acting_hand,
 )
@@ -141,6 +142,39 @@ def test_two_hands_are_flagged_and_the_requested_hand_is_picked():
         assert list(episode.num_hands) == [2, 2, 2]
         assert all(flag_reasons(f) == ["two_hands"] for f in episode.flag) and episode.valid.all()
         assert set(episode.handedness) == {wanted}
+
+
+def test_a_second_hand_entering_is_found_by_the_periodic_check():
+    """One tracked hand, then frames with two: the one-hand tracker sees one of them (here the
+    other hand first), the checks (every 3rd frame, and every frame while the tracked hand is not
+    the requested one or two are in view) find both: the flags are those of a two-hand tracker."""
+    one = [letterbox(load_rgb("none_00b85ea4.jpg"), shift_x=2 * i) for i in range(5)]
+    two = [letterbox(load_rgb("google_sample_woman_hands.jpg"), shift_x=2 * i) for i in range(7)]
+    config = HandLandmarkerConfig(hand_selection="right", second_hand_check_frames=3)
+    assert config.checks_second_hand_periodically
+    episode = detect_episode_landmarks(one + two, 10.0, config)
+    assert list(episode.num_hands[:5]) == [1] * 5
+    assert list(episode.num_hands[6:]) == [2] * 6
+    assert all(flag_reasons(f) == ["two_hands"] for f in episode.flag[6:])
+    assert set(episode.handedness[episode.valid]) == {"right"}
+    every_frame = detect_episode_landmarks(one + two, 10.0, HandLandmarkerConfig(hand_selection="right", second_hand_check_frames=0))
+    np.testing.assert_array_equal(episode.flag, every_frame.flag)
+    np.testing.assert_array_equal(episode.num_hands, every_frame.num_hands)
+    assert np.abs(episode.landmarks_px[episode.valid] - every_frame.landmarks_px[episode.valid]).max() < 3.0
+
+
+def test_merged_hands_keep_the_tracked_one_and_add_only_new_hands():
+    tracked = [_detection(100, "right")]
+    same = _detection(104, "right")           # the tracked hand as the check saw it
+    other = _detection(400, "left")
+    merged = merge_hands(tracked, [same, other], same_hand_px=20.0)
+    assert merged == [tracked[0], other]
+    assert merge_hands([], [same, other], 20.0) == [same, other]
+    assert merge_hands(tracked, [], 20.0) == tracked
+    with pytest.raises(VedError, match="second_hand_check_frames"):
+        HandLandmarkerConfig(second_hand_check_frames=-1)
+    assert not HandLandmarkerConfig(num_hands=1).checks_second_hand_periodically
+    assert not HandLandmarkerConfig(running_mode="image").checks_second_hand_periodically
 
 
 def _detection(x: float, hand: str, score: float = 0.9) -> HandDetection:

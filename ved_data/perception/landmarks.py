@@ -32,7 +32,7 @@ from __future__ import annotations
 import enum
 import logging
 from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -128,6 +128,13 @@ class HandLandmarkerConfig:
     """The ``hand_landmarker.task`` bundle; ``None`` = :func:`~ved_data.perception.hand_model.default_model_path`."""
     num_hands: int = 2
     """Hands the detector may return per frame (2, so that a second hand is seen and flagged)."""
+    second_hand_check_frames: int = 10
+    """VIDEO mode with ``num_hands`` > 1: how often (in frames) a second hand is looked for; 0 =
+    on every frame. MediaPipe runs its palm detector on every frame where it tracks fewer than
+    ``num_hands`` hands, i.e. on every frame of the usual one-hand demonstration. So the acting
+    hand is tracked by a one-hand landmarker (detector only when the track is lost), and a
+    ``num_hands`` landmarker looks at every this-many-th frame, and at every frame while it keeps
+    seeing two hands; between its checks a frame reports the tracked hand only."""
     min_hand_detection_confidence: float = 0.5
     min_hand_presence_confidence: float = 0.5
     min_tracking_confidence: float = 0.5
@@ -157,6 +164,13 @@ class HandLandmarkerConfig:
             raise VedError(f"num_hands must be >= 1, got {self.num_hands}")
         if self.tracker_warmup_frames < 0:
             raise VedError(f"tracker_warmup_frames must be >= 0, got {self.tracker_warmup_frames}")
+        if self.second_hand_check_frames < 0:
+            raise VedError(f"second_hand_check_frames must be >= 0, got {self.second_hand_check_frames}")
+
+    @property
+    def checks_second_hand_periodically(self) -> bool:
+        """True when a one-hand tracker plus periodic checks replace the ``num_hands`` tracker."""
+        return self.running_mode == "video" and self.num_hands > 1 and self.second_hand_check_frames > 0
 
 
 @dataclass
@@ -327,15 +341,16 @@ def frame_timestamps_ms(num_frames: int, fps: float) -> np.ndarray:
 
 
 @contextmanager
-def _open_landmarker(config: HandLandmarkerConfig, mode: RunningMode) -> Iterator[Any]:
-    """A Tasks ``HandLandmarker`` used as a context manager (closing it avoids a shutdown crash)."""
+def _open_landmarker(config: HandLandmarkerConfig, mode: RunningMode, num_hands: int | None = None) -> Iterator[Any]:
+    """A Tasks ``HandLandmarker`` used as a context manager (closing it avoids a shutdown crash);
+    ``num_hands`` overrides the config's."""
     import mediapipe as mp  # noqa: F401  (imported here: only detection needs it)
     from mediapipe.tasks.python import BaseOptions, vision
 
     model_path = require_hand_model(config.model_path)
     options = vision.HandLandmarkerOptions(
         base_options=BaseOptions(model_asset_path=str(model_path)),
-        num_hands=config.num_hands,
+        num_hands=config.num_hands if num_hands is None else num_hands,
         min_hand_detection_confidence=config.min_hand_detection_confidence,
         min_hand_presence_confidence=config.min_hand_presence_confidence,
         min_tracking_confidence=config.min_tracking_confidence,
@@ -472,7 +487,8 @@ def detect_episode_landmarks(frames: Iterable[np.ndarray], fps: float,
     image_size: tuple[int, int] | None = None
     timestamps: list[int] = []
     previous: np.ndarray | None = None
-    with _open_landmarker(config, config.running_mode) as landmarker:
+    with ExitStack() as stack:
+        hands = _VideoHands(config, stack)
         for t, rgb in enumerate(frames):
             rgb = _check_rgb(rgb, frame=t)
             size = (rgb.shape[1], rgb.shape[0])
@@ -488,17 +504,9 @@ def detect_episode_landmarks(frames: Iterable[np.ndarray], fps: float,
                 timestamps.append(stamp)
                 continue
             previous = rgb
-            image, scale = _to_mp_image(rgb, config.pad_to_square)
-            if config.running_mode == "video":
-                warmup = config.tracker_warmup_frames
-                if t == 0:
-                    for w in range(warmup):          # prime the tracker on the first frame
-                        landmarker.detect_for_video(image, w)
-                result = landmarker.detect_for_video(image, stamp + warmup)
-            else:
-                result = landmarker.detect(image)
-            per_frame.append(_detections_from_result(result, scale, config.mirrored_input))
+            per_frame.append(hands.detect(rgb, t, stamp))
             timestamps.append(stamp)
+    logger.debug("landmarks: second-hand checks on %d of %d frames", hands.checks, len(per_frame))
     image_size = image_size or (0, 0)
     acting_hand = resolve_acting_hand(per_frame, config.hand_selection)
     max_jump = config.track_continuity_frac * float(np.hypot(*image_size))
@@ -509,6 +517,80 @@ def detect_episode_landmarks(frames: Iterable[np.ndarray], fps: float,
                 episode.num_frames, int(episode.valid.sum()),
                 int(((episode.flag & FrameFlag.TWO_HANDS) > 0).sum()), acting_hand)
     return episode
+
+
+#: Two detections whose landmarks lie this close on average (fraction of the image diagonal) are
+#: one hand seen by both landmarkers; distinct hands differ by far more unless they overlap whole.
+SAME_HAND_DIAGONAL_FRAC = 0.05
+
+
+class _VideoHands:
+    """The hands of each frame of an episode, fed in time order (VIDEO or IMAGE mode).
+
+    With `HandLandmarkerConfig.checks_second_hand_periodically`, a one-hand landmarker tracks the
+    acting hand on every frame and a `num_hands` landmarker looks for a second hand on check
+    frames: every `second_hand_check_frames`-th frame, every frame while the last check saw two
+    hands, every frame where the tracked hand is not the acting one as far as known (the tracker
+    may lock onto the other hand while both are in view), and every frame where it has lost its hand (MediaPipe reports a lost track
+    as no hand and detects again only on the next frame; the `num_hands` landmarker, detecting
+    on every frame it has fewer hands, would have found it). On a check frame the hands it found that the tracker did not are added to the
+    tracker's; otherwise a frame has the tracked hand alone (see the config field's docstring).
+    """
+
+    def __init__(self, config: HandLandmarkerConfig, stack: ExitStack):
+        self.config = config
+        periodic = config.checks_second_hand_periodically
+        self.tracker = stack.enter_context(_open_landmarker(config, config.running_mode, 1 if periodic else None))
+        self.checker = stack.enter_context(_open_landmarker(config, "video")) if periodic else None
+        self.started = False
+        self.last_check: int | None = None
+        self.hands_at_last_check = 0
+        self.checks = 0
+        self.tracked_labels: dict[str, int] = {}
+
+    def detect(self, rgb: np.ndarray, t: int, stamp_ms: int) -> list[HandDetection]:
+        config = self.config
+        image, scale = _to_mp_image(rgb, config.pad_to_square)
+        if config.running_mode != "video":
+            return _detections_from_result(self.tracker.detect(image), scale, config.mirrored_input)
+        warmup = config.tracker_warmup_frames
+        if not self.started:
+            for w in range(warmup):  # prime the tracker on the first frame
+                self.tracker.detect_for_video(image, w)
+            self.started = True
+        tracked = _detections_from_result(self.tracker.detect_for_video(image, stamp_ms + warmup), scale,
+                                          config.mirrored_input)
+        if self.checker is None or (tracked and not self._check_due(t, tracked[0])):
+            return tracked
+        self.last_check, self.checks = t, self.checks + 1
+        checked = _detections_from_result(self.checker.detect_for_video(image, stamp_ms + warmup), scale,
+                                          config.mirrored_input)
+        self.hands_at_last_check = len(checked)
+        same_hand_px = SAME_HAND_DIAGONAL_FRAC * float(np.hypot(rgb.shape[0], rgb.shape[1]))
+        return merge_hands(tracked, checked, same_hand_px)[: config.num_hands]
+
+    def _check_due(self, t: int, tracked: HandDetection) -> bool:
+        expected = self._expected_hand()
+        self.tracked_labels[tracked.handedness] = self.tracked_labels.get(tracked.handedness, 0) + 1
+        return (self.last_check is None or self.hands_at_last_check > 1
+                or t - self.last_check >= self.config.second_hand_check_frames
+                or (expected is not None and tracked.handedness != expected))
+
+    def _expected_hand(self) -> str | None:
+        """The acting hand as far as known: the requested one, or the one tracked most so far."""
+        if self.config.hand_selection != "auto":
+            return self.config.hand_selection
+        return max(self.tracked_labels, key=self.tracked_labels.get) if self.tracked_labels else None
+
+
+def merge_hands(tracked: list[HandDetection], checked: list[HandDetection], same_hand_px: float) -> list[HandDetection]:
+    """The tracked hands, then the checked hands that are none of them (mean landmark distance
+    above `same_hand_px` from every tracked hand): a tracked hand keeps its tracked landmarks."""
+    def is_new(candidate: HandDetection) -> bool:
+        return all(float(np.linalg.norm(candidate.landmarks_px - known.landmarks_px, axis=1).mean()) > same_hand_px
+                   for known in tracked)
+
+    return list(tracked) + [d for d in checked if is_new(d)]
 
 
 def _assemble_episode(per_frame: list[list[HandDetection]], picks: list[int | None], flags: np.ndarray,

@@ -74,7 +74,7 @@ class LazyColorFrames:
 
 class HandsStage(Stage):
     name = "hands"
-    version = 4  # 2: a seen fingertip beats a model tip far behind it (lifting._fingertip_points); 3: tracker warm-up, repeated frames, episode residual threshold; 4: + measured_cam, tip_measured columns
+    version = 5  # 2: a seen fingertip beats a model tip far behind it (lifting._fingertip_points); 3: tracker warm-up, repeated frames, episode residual threshold; 4: + measured_cam, tip_measured columns; 5: one-hand tracker + periodic second-hand checks (landmarks.HandLandmarkerConfig.second_hand_check_frames)
     depends_on = ("ingest",)
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
