@@ -8,9 +8,9 @@ later lines up with the scene's grid. Each occupied voxel becomes one point: the
 and the mean colour of the points inside it, which is what Open3D returns as well.
 
 Implementation: integer voxel keys → one linear key per point → a voxel id per point →
-`np.bincount` sums per voxel. Whole RGB-D frames (`voxel_average_pixels`) first sum runs of
-neighbouring pixels that share a voxel and number the voxels through a grid-sized scratch table,
-so no sort or hash touches every point. Output rows are sorted by voxel key (x index major, then
+`np.bincount` sums per voxel. Whole RGB-D frames (`pointcloud.canonical_scene_cloud`) first sum
+runs of neighbouring pixels that share a voxel, and `voxel_means_of_runs` merges the runs, so no
+sort or hash touches every point. Output rows are sorted by voxel key (x index major, then
 y, then z), so results are deterministic and comparable across runs.
 
 The workspace box lives here too because it is both the crop and the grid's anchor.
@@ -144,7 +144,7 @@ def _voxel_group_ids(
     n_cells = dims[0] * dims[1] * dims[2]
     linear = linear.astype(np.int32 if n_cells <= _INT32_KEY_LIMIT else np.int64)
     # np.unique numbers the distinct keys in sorted order, so the output is key-sorted and
-    # independent of the input's point order (whole frames take `voxel_average_pixels` instead).
+    # independent of the input's point order (whole frames take `voxel_means_of_runs` instead).
     uniques, group = np.unique(linear, return_inverse=True)
     return group.reshape(-1), len(uniques)
 
