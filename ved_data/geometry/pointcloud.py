@@ -176,6 +176,7 @@ def canonical_scene_cloud(
     """
     _check_frame(color, depth_m, intrinsics, mask_remove)
     grid = frame_grid(intrinsics, workspace, float(voxel_size))
+    depth_m = np.asarray(depth_m, dtype=np.float32)  # as Open3D's Image holds it: the crop is exact for float32
     if not np.isfinite(depth_m).all():  # NaN / inf would spread through the prefix sums
         depth_m = np.nan_to_num(depth_m, nan=0.0, posinf=0.0, neginf=0.0)
     runs = [grid.chunk_runs(color, depth_m, mask_remove, top) for top in range(0, intrinsics.height, grid.rows_per_chunk)]
