@@ -2,8 +2,10 @@
 
 Why: everything downstream (gripper frame, actions, CER) starts from 21 hand landmarks per frame.
 This module runs the detector in VIDEO mode (it tracks between frames, which is faster and
-steadier than detecting every frame afresh), picks the *acting* hand when two are seen, and
-reports every frame it could not fill with a reason code instead of inventing values.
+steadier than detecting every frame afresh): a one-hand landmarker tracks the acting hand and a
+two-hand one looks for a second hand now and then (``HandLandmarkerConfig.second_hand_check_frames``,
+``_VideoHands``); it picks the *acting* hand when two are seen, and reports every frame it could
+not fill with a reason code instead of inventing values.
 
 Conventions kept here:
 
