@@ -524,6 +524,13 @@ def detect_episode_landmarks(frames: Iterable[np.ndarray], fps: float,
 #: Two detections whose landmarks lie this close on average (fraction of the image diagonal) are
 #: one hand seen by both landmarkers; distinct hands differ by far more unless they overlap whole.
 SAME_HAND_DIAGONAL_FRAC = 0.05
+#: New-motion cue between checks, on grey thumbnails 1/8 of the frame: pixels changing by more
+#: than CHANGE_LEVEL grey levels outside the tracked hand's box (grown by BOX_MARGIN of its size
+#: each side), over at least NEW_MOTION_HAND_FRAC of that box's area, make the frame a check.
+THUMBNAIL_STEP = 8
+CHANGE_LEVEL = 24
+BOX_MARGIN = 0.5
+NEW_MOTION_HAND_FRAC = 0.2
 
 
 class _VideoHands:
@@ -533,7 +540,9 @@ class _VideoHands:
     acting hand on every frame and a `num_hands` landmarker looks for a second hand on check
     frames: every `second_hand_check_frames`-th frame, every frame while the last check saw two
     hands, every frame where the tracked hand is not the acting one as far as known (the tracker
-    may lock onto the other hand while both are in view), and every frame where it has lost its hand (MediaPipe reports a lost track
+    may lock onto the other hand while both are in view), every frame where something of about a
+    hand's size changed away from the tracked hand (a hand entering: `_new_motion`), and every
+    frame where it has lost its hand (MediaPipe reports a lost track
     as no hand and detects again only on the next frame; the `num_hands` landmarker, detecting
     on every frame it has fewer hands, would have found it). On a check frame the hands it found that the tracker did not are added to the
     tracker's; otherwise a frame has the tracked hand alone (see the config field's docstring).
@@ -549,6 +558,8 @@ class _VideoHands:
         self.hands_at_last_check = 0
         self.checks = 0
         self.tracked_labels: dict[str, int] = {}
+        self.previous_thumb: np.ndarray | None = None
+        self.previous_boxes: list[np.ndarray] = []
 
     def detect(self, rgb: np.ndarray, t: int, stamp_ms: int) -> list[HandDetection]:
         config = self.config
@@ -562,7 +573,10 @@ class _VideoHands:
             self.started = True
         tracked = _detections_from_result(self.tracker.detect_for_video(image, stamp_ms + warmup), scale,
                                           config.mirrored_input)
-        if self.checker is None or (tracked and not self._check_due(t, tracked[0])):
+        if self.checker is None:
+            return tracked
+        moved = self._new_motion(rgb, tracked)
+        if tracked and not moved and not self._check_due(t, tracked[0]):
             return tracked
         self.last_check, self.checks = t, self.checks + 1
         checked = _detections_from_result(self.checker.detect_for_video(image, stamp_ms + warmup), scale,
@@ -577,6 +591,28 @@ class _VideoHands:
         return (self.last_check is None or self.hands_at_last_check > 1
                 or t - self.last_check >= self.config.second_hand_check_frames
                 or (expected is not None and tracked.handedness != expected))
+
+    def _new_motion(self, rgb: np.ndarray, tracked: list[HandDetection]) -> bool:
+        """Whether a hand-sized region away from the tracked hand (now and in the previous frame)
+        changed since the previous frame: the cheap cue that a second hand may have come in."""
+        import cv2
+
+        grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+        thumb = cv2.resize(grey, (max(1, rgb.shape[1] // THUMBNAIL_STEP), max(1, rgb.shape[0] // THUMBNAIL_STEP)),
+                           interpolation=cv2.INTER_AREA)
+        previous, self.previous_thumb = self.previous_thumb, thumb
+        boxes, self.previous_boxes = self.previous_boxes, [d.landmarks_px / THUMBNAIL_STEP for d in tracked]
+        if previous is None or not tracked:
+            return False
+        changed = cv2.absdiff(thumb, previous) > CHANGE_LEVEL
+        hand_area = 0.0
+        for points in boxes + self.previous_boxes:
+            low, high = points.min(axis=0), points.max(axis=0)
+            hand_area = max(hand_area, float(np.prod(high - low)))
+            grow = BOX_MARGIN * (high - low)
+            (x0, y0), (x1, y1) = np.floor(low - grow).astype(int), np.ceil(high + grow).astype(int)
+            changed[max(0, y0):max(0, y1 + 1), max(0, x0):max(0, x1 + 1)] = False
+        return int(changed.sum()) >= max(1.0, NEW_MOTION_HAND_FRAC * hand_area)
 
     def _expected_hand(self) -> str | None:
         """The acting hand as far as known: the requested one, or the one tracked most so far."""
