@@ -36,6 +36,9 @@ from ved_data.geometry.voxel import (
 # Pixels per chunk of the frame path: the per-pixel buffers of a chunk (a few float64 arrays)
 # stay in the CPU caches, which on a busy machine was worth more than the extra numpy calls.
 CHUNK_PIXELS = 32768
+# Depths beyond this (metres; NaN and inf included) are no reading: every pixel enters the run
+# prefix sums, and 1e4 m over a 32k-pixel chunk still leaves their differences exact to ~1e-7 m.
+PREFIX_SAFE_DEPTH_M = 1e4
 # Float32 bit patterns of the positive numbers, in order: 1 = the smallest subnormal, 0x7F800000 = +inf.
 _FLOAT32_POSITIVE_BITS = (1, 0x7F800000)
 # Three int32 channel sums as one 12-byte item, so that one gather fetches all three.
@@ -177,8 +180,9 @@ def canonical_scene_cloud(
     _check_frame(color, depth_m, intrinsics, mask_remove)
     grid = frame_grid(intrinsics, workspace, float(voxel_size))
     depth_m = np.asarray(depth_m, dtype=np.float32)  # as Open3D's Image holds it: the crop is exact for float32
-    if not np.isfinite(depth_m).all():  # NaN / inf would spread through the prefix sums
-        depth_m = np.nan_to_num(depth_m, nan=0.0, posinf=0.0, neginf=0.0)
+    if not (-PREFIX_SAFE_DEPTH_M <= depth_m.min() and depth_m.max() <= PREFIX_SAFE_DEPTH_M):
+        # cropped pixels still enter the prefix sums: NaN, inf or absurd depths would spoil them
+        depth_m = np.where(np.abs(depth_m) <= PREFIX_SAFE_DEPTH_M, depth_m, np.float32(0))
     runs = [grid.chunk_runs(color, depth_m, mask_remove, top) for top in range(0, intrinsics.height, grid.rows_per_chunk)]
     keys = np.concatenate([r[0] for r in runs])
     sums = np.concatenate([r[1] for r in runs], axis=1)
