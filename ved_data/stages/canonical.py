@@ -96,7 +96,7 @@ class CanonicalStage(Stage):
     name = "canonical"
     # 3: background median over <= 15 mask-trusted frames (was 60, all frames trusted); clouds and
     #    views written frame by frame as raw arrays / patches; the depth view only with --with-depth.
-    version = 3
+    version = 4
     depends_on = ("ingest", "masks", "actions")
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
