@@ -52,7 +52,7 @@ if [ -f .venv/.ved-data-stamp ] && [ "$(cat .venv/.ved-data-stamp)" = "$STAMP_KE
 else
   log "syncing .venv from uv.lock (key $STAMP_KEY; uv's cache makes this fast after the first time)"
   start=$(date +%s)
-  "$PY" -m uv sync --frozen --python "$PY" --quiet --compile-bytecode
+  "$PY" -m uv sync --frozen --python "$PY" --quiet --compile-bytecode --extra ray
   echo "$STAMP_KEY" > .venv/.ved-data-stamp
   log "environment ready in $(( $(date +%s) - start )) s"
 fi

@@ -17,6 +17,7 @@ from typing import Any, Callable
 
 from ved_data import __version__
 from ved_data.capture import RawEpisode, discover_episodes
+from ved_data.engines import Engine, LocalEngine
 from ved_data.errors import VedError
 from ved_data.pipeline import (
     CANONICAL_STAGES,
@@ -24,8 +25,6 @@ from ved_data.pipeline import (
     INGEST_STAGES,
     EpisodeReport,
     RunReport,
-    run_episodes,
-    run_stage,
 )
 from ved_data.recipe import Recipe, load_recipe, recipe_from_dict
 from ved_data.stages import check_recipe, stage_by_name
@@ -118,6 +117,7 @@ def ingest(
     wait: bool = False,
     fmt: str | None = None,
     topics: dict[str, str] | None = None,
+    engine: Engine | None = None,
 ) -> RunReport:
     """Run ingest → hands → masks → frames → actions for every episode under `raw_root`.
 
@@ -125,7 +125,8 @@ def ingest(
     work cached (the keys follow the content) and re-points the stored frame paths. A recording
     in another format (`ved_data.readers`, detected or `fmt`) is first converted into the
     project's layout inside the workspace, which then serves as the raw root; a recording that
-    cannot be converted fails as its episode's ingest, and the others go on.
+    cannot be converted fails as its episode's ingest, and the others go on. `engine` says where
+    episodes run (default: this machine, `jobs` processes; `RayEngine` for a cluster).
     """
     from ved_data.readers import resolve_format
     from ved_data.readers.folder import FORMAT as FOLDER_FORMAT
@@ -146,7 +147,8 @@ def ingest(
                 logger.info("raw root changed from %s to %s; unchanged episodes stay cached", previous, raw_root)
         write_json_atomic(ws.state_file, WorkspaceState(raw_root, recipe).to_dict())
         logger.info("ingest: %d episode(s) from %s, task %s", len(folders), raw_root, recipe.task.name)
-        report = run_episodes(ws, folders, INGEST_STAGES, recipe, RunOptions(), jobs, on_episode_done, on_stage)
+        with (engine or LocalEngine(jobs)).session(ws, raw_root) as runner:
+            report = runner.run_episodes(ws, folders, INGEST_STAGES, recipe, RunOptions(), on_episode_done, on_stage)
         for episode in failed:
             if on_episode_done:
                 on_episode_done(episode)
@@ -220,6 +222,7 @@ def canonicalize(
     on_stage: Callable[[str, str], None] | None = None,
     wait: bool = False,
     force_output: bool = False,
+    engine: Engine | None = None,
 ) -> CanonicalizeResult:
     """Run canonical (and anything stale before it) per episode, then export one LeRobot dataset.
 
@@ -234,21 +237,20 @@ def canonicalize(
     if output is not None:
         check_output(output, force_output)
     folders = raw_episode_folders(ws, state)
-    with workspace_lock(ws.root, "canonicalize", wait):
-        return _canonicalize_locked(ws, folders, recipe, options, output, jobs, on_episode_done, on_stage)
+    with workspace_lock(ws.root, "canonicalize", wait), (engine or LocalEngine(jobs)).session(ws, state.raw_root) as runner:
+        return _canonicalize_locked(ws, folders, recipe, options, output, runner, on_episode_done, on_stage)
 
 
-def _canonicalize_locked(ws, folders, recipe, options, output, jobs, on_episode_done, on_stage) -> CanonicalizeResult:
-    report = run_episodes(ws, folders, CANONICAL_STAGES, recipe, options, jobs, on_episode_done, on_stage)
+def _canonicalize_locked(ws, folders, recipe, options, output, runner, on_episode_done, on_stage) -> CanonicalizeResult:
+    report = runner.run_episodes(ws, folders, CANONICAL_STAGES, recipe, options, on_episode_done, on_stage)
     done = [e for e in report.episodes if e.failed is None and e.artifact("canonical") is not None]
     if not done:
         raise NothingSucceededError("no episode made it through canonicalization", report)
-    export = stage_by_name("export")
     dataset_name = options.dataset_name or default_dataset_name(recipe, options)
     upstream = {f"{e.episode}/{stage}": e.artifact(stage) for e in done for stage in ("ingest", "actions", "canonical")}
     if on_stage is not None:
         on_stage(dataset_name, "export")
-    outcome = run_stage(export, ws, ws.dataset_stage_root(dataset_name, "export"), recipe, options, upstream, None, None)
+    outcome = runner.export(ws, dataset_name, recipe, options, upstream)
     report.episodes.append(EpisodeReport(f"dataset:{dataset_name}", [outcome]))
     if outcome.status == "failed":
         raise VedError(f"export failed: {outcome.reason}")

@@ -288,6 +288,18 @@ def _single_threaded_workers():
                 os.environ[name] = value
 
 
+def sweep_leftovers(ws: Workspace) -> int:
+    """Remove the temporary folders an interrupted run (or a killed worker) left; returns how many.
+
+    Called by a run that holds the workspace lock, before it starts work (and by the Ray engine
+    again once every task has ended, for the folders of workers killed during the run).
+    """
+    swept = remove_leftovers(ws.episodes_root) + remove_leftovers(ws.datasets_root)
+    if swept:
+        logger.info("removed %d temporary folder(s) left by an interrupted run", swept)
+    return swept
+
+
 def default_jobs() -> int:
     return max(1, os.cpu_count() or 1)
 
@@ -308,9 +320,7 @@ def run_episodes(
     of episodes. One failing episode never stops the others.
     """
     ws.root.mkdir(parents=True, exist_ok=True)
-    swept = remove_leftovers(ws.episodes_root) + remove_leftovers(ws.datasets_root)
-    if swept:
-        logger.info("removed %d temporary folder(s) left by an interrupted run", swept)
+    sweep_leftovers(ws)
     report = RunReport()
     results: dict[str, EpisodeReport] = {}
     if jobs <= 1 or len(episode_folders) <= 1:

@@ -39,6 +39,10 @@ class ExportStage(Stage):
     name = "export"
     version = 2
     per_episode = False
+    #: Seed of the first frame's cloud subsampling (each frame's seed is its index in the dataset).
+    #: A shard of a sharded export (ved_data.engines.sharded_export) starts after the frames of the
+    #: shards before it, so the merged dataset holds the same clouds as a single-machine export.
+    first_frame_index: int = 0
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
         return {
@@ -74,7 +78,7 @@ class ExportStage(Stage):
         total_frames = 0
         frames_subsampled = 0
         per_episode: dict[str, int] = {}
-        global_index = 0
+        global_index = self.first_frame_index
         lerobot_episodes = 0
         with lerobot_dataset_writer(root, repo_id, int(round(fps)), features) as dataset:
             for episode in episodes:
