@@ -23,6 +23,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from ved_data.errors import VedError
+from ved_data_cli.engine_options import AddressOpt, EngineOpt, RetriesOpt, ShardsOpt, TaskCpusOpt, TaskMemoryOpt, build_engine
 from ved_data.workspace import DEFAULT_WORKSPACE, describe_os_error
 from ved_data_cli.input_options import FormatOpt, TopicOpt, parse_topics
 
@@ -111,14 +112,17 @@ def ingest(
     wait: bool = WaitOpt,
     fmt: Optional[str] = FormatOpt,
     topics: Optional[list[str]] = TopicOpt,
+    engine: str = EngineOpt, address: Optional[str] = AddressOpt, task_cpus: float = TaskCpusOpt,
+    task_memory: float = TaskMemoryOpt, max_retries: int = RetriesOpt,
 ) -> None:
     """Validate raw captures and run ingest → hands → masks → frames → actions for every episode."""
     from ved_data import api
 
+    runner = build_engine(engine, _jobs(jobs), address, task_cpus, task_memory, max_retries)
     total = api.count_episodes(raw, fmt)
     with _episode_progress(total, "ingest") as (advance, stage_started):
         report = api.ingest(raw, task, workspace, overrides, _jobs(jobs), advance, stage_started, wait=wait,
-                            fmt=fmt, topics=parse_topics(topics))
+                            fmt=fmt, topics=parse_topics(topics), engine=runner)
     _print_run_summary(report)
     ok = sum(1 for e in report.episodes if e.failed is None)
     out.print(f"ingested {ok}/{len(report.episodes)} episode(s) into {workspace}")
@@ -146,6 +150,8 @@ def canonicalize(
     jobs: int = JobsOpt,
     overrides: Optional[list[str]] = SetOpt,
     wait: bool = WaitOpt,
+    engine: str = EngineOpt, address: Optional[str] = AddressOpt, task_cpus: float = TaskCpusOpt,
+    task_memory: float = TaskMemoryOpt, max_retries: int = RetriesOpt, export_shards: int = ShardsOpt,
 ) -> None:
     """Remove the embodiment, add the CER, and export a LeRobot v3 dataset."""
     from ved_data import api
@@ -157,12 +163,13 @@ def canonicalize(
         cer_design=cer, variant=variant, state=state, with_depth=with_depth,
         keep_original_views=keep_original_views, output=output, repo_id=repo_id,
     )
+    runner = build_engine(engine, _jobs(jobs), address, task_cpus, task_memory, max_retries, export_shards)
     ws = api.Workspace(workspace)
     total = len(api.raw_episode_folders(ws, api.load_state(ws)))
     try:
         with _episode_progress(total, "canonicalize") as (advance, stage_started):
             result = api.canonicalize(workspace, options, overrides, _jobs(jobs), advance, stage_started,
-                                      wait=wait, force_output=force)
+                                      wait=wait, force_output=force, engine=runner)
     except api.NothingSucceededError as error:
         if error.report is not None:
             _print_run_summary(error.report)

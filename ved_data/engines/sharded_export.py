@@ -12,7 +12,10 @@ What makes the merged dataset equal in content to the single-machine export:
 - the cloud subsampling: each frame's seed is its index in the dataset, so a shard starts its
   seeds after the frames of the shards before it (`ExportStage.first_frame_index`);
 - the statistics: lerobot aggregates per-episode statistics in both cases (the same function);
-  only the floating-point order of that aggregation differs;
+  only the floating-point order of that aggregation differs. The exception is the dataset-wide
+  positions `index` and `episode_index`, which each shard counts from 0 and lerobot's merge
+  renumbers without touching their statistics: those are recomputed from the merged positions
+  (`restore_position_stats`), as the single-machine writer computes them;
 - `meta/ved_data.json`: the first shard's provenance (its camera is the first episode's) with the
   counts of the whole dataset.
 
@@ -139,6 +142,7 @@ def merge_shards(shard_dirs: Sequence[Path], output: Path, repo_id: str) -> None
     root = output / DATASET_DIR
     with captured_native_output("lerobot merge"):
         aggregate_datasets(repo_ids=[repo_id] * len(roots), aggr_repo_id=repo_id, roots=roots, aggr_root=root)
+    restore_position_stats(root, repo_id)
     sort_stats_keys(root)
     summary = merged_summary([json.loads((shard / SUMMARY_FILE).read_text()) for shard in shard_dirs])
     provenance = json.loads((roots[0] / PROVENANCE_FILE).read_text())
@@ -155,3 +159,29 @@ def merged_summary(summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
         summary[field] = sum(s[field] for s in summaries)
     summary["frames_per_episode"] = {e: n for s in summaries for e, n in s["frames_per_episode"].items()}
     return summary
+
+
+POSITION_KEYS = ("index", "episode_index")
+
+
+def restore_position_stats(root: Path, repo_id: str) -> None:
+    """Rewrite the `index` / `episode_index` statistics of `meta/stats.json` from the merged numbering.
+
+    Computed per episode with lerobot's `compute_episode_stats` over the positions the writer gives
+    an episode (`np.arange` of its frames, its episode index repeated) and aggregated with lerobot's
+    `aggregate_stats`: what a single-machine export holds.
+    """
+    from lerobot.datasets.compute_stats import aggregate_stats, compute_episode_stats
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+    from lerobot.datasets.io_utils import write_stats
+
+    meta = LeRobotDatasetMetadata(repo_id, root=root)
+    episodes = meta.episodes
+    features = {key: meta.features[key] for key in POSITION_KEYS}
+    per_episode = []
+    for start, stop, episode in zip(episodes["dataset_from_index"], episodes["dataset_to_index"], episodes["episode_index"]):
+        positions = {"index": np.arange(start, stop), "episode_index": np.full((stop - start,), episode)}
+        per_episode.append(compute_episode_stats(positions, features))
+    stats = dict(meta.stats)
+    stats.update(aggregate_stats(per_episode))
+    write_stats(stats, root)
