@@ -19,6 +19,7 @@ from typing import Iterator, Optional
 import typer
 from rich.console import Console
 from rich.logging import RichHandler
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -270,7 +271,7 @@ def _click_errors() -> tuple[type[BaseException], ...]:
 
 
 def _error_line(message: str, code: int) -> None:
-    console.print(f"[bold red]error:[/bold red] {message}", markup=True, highlight=False)
+    console.print(f"[bold red]error:[/bold red] {escape(message)}", markup=True, highlight=False)  # paths may hold [...]
     sys.exit(code)
 
 
