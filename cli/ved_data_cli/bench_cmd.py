@@ -133,12 +133,19 @@ def jobs(
     frames: int = typer.Option(12, help="Frames per generated episode."),
     jobs: list[int] = typer.Option([1, 2], "--jobs", help="Worker counts to compare (repeatable)."),
     raw: Optional[Path] = typer.Option(None, help="Use this raw root instead of generating one."),
+    engine: str = typer.Option("local", "--engine", help="'ray': also `ingest --engine ray`, its fixed costs and a simulated scaling series."),
+    scaling_workers: list[int] = typer.Option([1, 2, 4], "--scaling-workers", help="--engine ray: Ray worker counts of the scaling series (repeatable)."),
+    episodes_per_worker: int = typer.Option(8, help="--engine ray: episodes per worker in the scaling series."),
     as_json: bool = JsonOpt,
 ) -> None:
-    """Wall time and peak memory of `ingest --jobs N`, and whether outputs are byte-identical."""
+    """Wall time and peak memory of `ingest --jobs N` (and `--engine ray`), and whether outputs are byte-identical."""
     from ved_data.bench.parallel import bench_jobs
 
-    _show("bench jobs", bench_jobs(episodes, frames, tuple(jobs), raw=raw), as_json)
+    if engine not in ("local", "ray"):
+        raise typer.BadParameter(f"must be 'local' or 'ray', got {engine!r}", param_hint="--engine")
+    engines = ("local", "ray") if engine == "ray" else ("local",)
+    _show("bench jobs", bench_jobs(episodes, frames, tuple(jobs), raw=raw, engines=engines,
+                                   scaling_workers=tuple(scaling_workers), episodes_per_worker=episodes_per_worker), as_json)
 
 
 @bench_app.command("augment")
