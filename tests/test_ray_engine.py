@@ -120,34 +120,63 @@ def test_ray_artifacts_match_local_and_the_merged_dataset_matches_the_single_exp
     assert _leftovers(ws) == []
 
 
-def test_a_worker_killed_mid_stage_is_retried_and_the_artifacts_are_identical(
-        raw: Path, local: dict, cluster, tmp_path: Path) -> None:
-    ws = tmp_path / "ws"
-    killed: dict = {}
+class WorkerKiller(threading.Thread):
+    """SIGKILLs the Ray worker whose temporary `stage` folder appears first (its name carries the pid)."""
 
-    def kill_the_worker_writing_hands() -> None:
-        """SIGKILL the worker whose temporary hands folder appears first (its name carries the pid)."""
+    def __init__(self, ws: Path, stage: str):
+        super().__init__()
+        self.ws, self.stage, self.killed = ws, stage, {}
+
+    def run(self) -> None:
         deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not killed:
-            for folder in (ws / "episodes").glob(f"*/hands/*{TMP_MARKER}*"):
+        while time.monotonic() < deadline:
+            for folder in (self.ws / "episodes").glob(f"*/{self.stage}/*{TMP_MARKER}*"):
                 pid = int(folder.name.rsplit(TMP_MARKER, 1)[1].split("_")[0])
-                killed.update(pid=pid, title=" ".join(psutil.Process(pid).cmdline()))
+                self.killed.update(pid=pid, title=" ".join(psutil.Process(pid).cmdline()), episode=folder.parents[1].name)
                 os.kill(pid, signal.SIGKILL)
-                killed["mid_stage"] = folder.exists()  # not yet swapped into place: the stage was unfinished
+                self.killed["mid_stage"] = folder.exists()  # not yet swapped into place: the stage was unfinished
                 return
             time.sleep(0.02)
 
-    killer = threading.Thread(target=kill_the_worker_writing_hands)
+    def check(self) -> None:
+        killed = self.killed
+        assert killed, f"no {self.stage} stage was seen running"
+        assert killed["pid"] != os.getpid() and killed["title"].startswith("ray::"), killed  # a Ray worker, not this process
+        assert killed["mid_stage"], killed
+
+
+def _ingest_killing_a_worker(raw: Path, ws: Path, max_retries: int):
+    killer = WorkerKiller(ws, "hands")
     killer.start()
-    report = api.ingest(raw, "pour_balls", ws, SETTINGS, engine=RayEngine(max_retries=2))
-    killer.join()
-    assert killed, "no hands stage was seen running"
-    assert killed["pid"] != os.getpid() and killed["title"].startswith("ray::"), killed  # a Ray worker, not this process
-    assert killed["mid_stage"], killed
-    assert not psutil.pid_exists(killed["pid"]) or psutil.Process(killed["pid"]).status() == psutil.STATUS_ZOMBIE
+    try:
+        report = api.ingest(raw, "pour_balls", ws, SETTINGS, engine=RayEngine(max_retries=max_retries))
+    finally:
+        killer.join()
+    killer.check()
+    return report, killer.killed
+
+
+def test_a_worker_killed_mid_stage_is_retried_and_the_artifacts_are_identical(
+        raw: Path, local: dict, cluster, tmp_path: Path) -> None:
+    report, _ = _ingest_killing_a_worker(raw, tmp_path / "ws", max_retries=2)
     assert report.failures() == [] and report.executions()["actions"] == 3
-    assert _artifact_bytes(ws) == local["ingest_bytes"]
-    assert _leftovers(ws) == []
+    assert _artifact_bytes(tmp_path / "ws") == local["ingest_bytes"]
+    assert _leftovers(tmp_path / "ws") == []
+
+
+def test_a_worker_killed_with_no_retries_left_is_a_failed_episode_in_the_summary(
+        raw: Path, local: dict, cluster, tmp_path: Path) -> None:
+    report, killed = _ingest_killing_a_worker(raw, tmp_path / "ws", max_retries=0)
+    [(episode, stage, reason)] = report.failures()
+    assert (episode, stage) == (killed["episode"], "hands")
+    assert reason.startswith("the Ray worker died 1 time(s)"), reason
+    assert report.executions()["actions"] == 2  # the other episodes went on
+    assert _leftovers(tmp_path / "ws") == []
+    [row] = [r for r in api.status(tmp_path / "ws") if r.episode == episode and r.stage == "hands"]
+    assert (row.state, row.detail) == ("failed", reason)  # `ved-data status` shows it as any failure
+    again = api.ingest(raw, "pour_balls", tmp_path / "ws", SETTINGS, jobs=1)  # a re-run resumes it
+    assert again.failures() == [] and again.executions() == {"hands": 1, "masks": 1, "frames": 1, "actions": 1}
+    assert _artifact_bytes(tmp_path / "ws") == local["ingest_bytes"]
 
 
 def test_a_node_that_sees_another_workspace_is_named(cluster, tmp_path: Path) -> None:

@@ -128,7 +128,7 @@ class DiskFullError(VedError):
 NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
 
 
-def _record_failure(ws: Workspace, episode: str, stage: Stage, key: str, reason: str) -> None:
+def record_failure(ws: Workspace, episode: str, stage: Stage, key: str, reason: str) -> None:
     try:
         write_json_atomic(ws.failure_file(episode, stage.name), {"stage": stage.name, "key": key, "reason": reason})
     except OSError as error:  # e.g. the disk that just filled up; the failure is still reported
@@ -206,7 +206,7 @@ def run_stage(
         reason = describe_os_error(error) if isinstance(error, OSError) else str(error)
         logger.warning("%s: stage %s failed: %s", failure_owner or stage_root.parent.name, stage.name, reason)
         if failure_owner is not None:
-            _record_failure(ws, failure_owner, stage, key, reason)
+            record_failure(ws, failure_owner, stage, key, reason)
         return StageOutcome(stage.name, "failed", key, time.perf_counter() - started, reason)
     if failure_owner is not None:
         _clear_failure(ws, failure_owner, stage)
@@ -233,7 +233,7 @@ def run_episode(
     except VedError as error:
         ingest = stage_by_name("ingest")
         logger.warning("%s: cannot be opened: %s", name, error)
-        _record_failure(ws, name, ingest, "unopenable", str(error))
+        record_failure(ws, name, ingest, "unopenable", str(error))
         report.outcomes.append(StageOutcome("ingest", "failed", reason=str(error)))
         return report
     keys: dict[str, tuple[Path, str]] = {}

@@ -28,7 +28,7 @@ from typing import Any, Callable, Iterator, Sequence
 from ved_data import __version__
 from ved_data.engines.sharded_export import MergedExportStage, Shard, export_shard, shard_upstream
 from ved_data.errors import VedError
-from ved_data.pipeline import EpisodeReport, RunReport, StageOutcome, run_episode, run_stage, sweep_leftovers
+from ved_data.pipeline import EpisodeReport, RunReport, StageOutcome, record_failure, run_episode, run_stage, sweep_leftovers
 from ved_data.recipe import Recipe
 from ved_data.stages import STAGES, stage_by_name
 from ved_data.stages.base import RunOptions
@@ -215,19 +215,25 @@ def _crash_reason(error: Exception, engine: RayEngine) -> str:
 
 def _crashed_episode(ws: Workspace, episode: str, stage_names: Sequence[str], error: Exception,
                      engine: RayEngine) -> EpisodeReport:
-    """The report of an episode whose task never returned: the stage is the one it was writing."""
-    stage = _stage_being_written(ws, episode) or stage_names[0]
-    return EpisodeReport(episode, [StageOutcome(stage, "failed", reason=_crash_reason(error, engine))])
+    """The report of an episode whose task never returned, at the stage it was writing (recorded
+    for `ved-data status` like any failure, under that stage's key; the next run retries it)."""
+    reason = _crash_reason(error, engine)
+    written = _stage_being_written(ws, episode)
+    if written is None:
+        return EpisodeReport(episode, [StageOutcome(stage_names[0], "failed", reason=reason)])
+    stage, key = written
+    record_failure(ws, episode, stage_by_name(stage), key, reason)
+    return EpisodeReport(episode, [StageOutcome(stage, "failed", key, reason=reason)])
 
 
-def _stage_being_written(ws: Workspace, episode: str) -> str | None:
+def _stage_being_written(ws: Workspace, episode: str) -> tuple[str, str] | None:
+    """(stage, key) of the temporary artifact folder a dead worker left for `episode`, if any."""
     folder = ws.episode_dir(episode)
-    if not folder.is_dir():
-        return None
     for stage in STAGES:
         root = folder / stage.name
-        if root.is_dir() and any(TMP_MARKER in p.name for p in root.iterdir()):
-            return stage.name
+        leftovers = sorted(p.name for p in root.iterdir() if TMP_MARKER in p.name) if root.is_dir() else []
+        if leftovers:
+            return stage.name, leftovers[0].split(TMP_MARKER)[0]
     return None
 
 
