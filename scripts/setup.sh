@@ -3,6 +3,8 @@
 #   1. Debian packages open3d / video encoding need (skipped when present),
 #   2. the Python 3.12 environment from uv.lock into .venv (uv's cache makes a re-run or a fresh
 #      clone take seconds; a stamp keyed on the dependency files skips even that when unchanged),
+#      with the optional `ray` extra for `--engine ray` (docs/ray.md), whose tests start a real local
+#      cluster (it adds ~7 s to a fresh set-up and ~250 MB to .venv),
 #      with its bytecode compiled once here: where PYTHONDONTWRITEBYTECODE is set (as on CI and
 #      in many containers) every `import lerobot` would otherwise compile torch and lerobot anew,
 #      in every command and every worker (see docs/throughput.md),

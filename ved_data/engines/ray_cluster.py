@@ -32,12 +32,13 @@ from ved_data.pipeline import EpisodeReport, RunReport, StageOutcome, record_fai
 from ved_data.recipe import Recipe
 from ved_data.stages import STAGES, stage_by_name
 from ved_data.stages.base import RunOptions
-from ved_data.workspace import TMP_MARKER, Workspace, temporary_name
+from ved_data.workspace import TMP_MARKER, Workspace, owned_by_live_run, temporary_name
 
 logger = logging.getLogger(__name__)
 
 INSTALL_HINT = ("`--engine ray` needs Ray, an optional extra: pip install 'ved-data[ray]' "
                 "(in a clone: .venv/bin/python -m uv sync --extra ray, which scripts/setup.sh does)")
+PROBE_NAME = "shared-storage-probe"
 PROBE_TIMEOUT_S = 300.0
 """How long the start-up check waits for a task on every node (a cold node starts a worker first)."""
 
@@ -296,7 +297,10 @@ def check_cluster(ray, ws_root: Path, raw_root: Path, engine: RayEngine) -> None
                            f"memory; the largest has {_describe_resources(max((n['Resources'] for n in nodes), key=lambda r: r.get('CPU', 0), default={}))}): "
                            "lower --task-cpus / --task-memory")
     ws_root.mkdir(parents=True, exist_ok=True)
-    probe_file = ws_root / temporary_name("shared-storage-probe")
+    for stale in ws_root.glob(f"{PROBE_NAME}{TMP_MARKER}*"):  # from a driver killed during its check
+        if not owned_by_live_run(stale.name):
+            stale.unlink(missing_ok=True)
+    probe_file = ws_root / temporary_name(PROBE_NAME)
     token = uuid.uuid4().hex
     probe_file.write_text(token)
     try:
