@@ -212,3 +212,10 @@ def test_without_ray_the_engine_says_how_to_install_it(raw: Path, tmp_path: Path
     message = " ".join(result.stderr.split())
     assert "--engine ray` needs Ray" in message and "pip install 'ved-data[ray]'" in message, message
     assert not (tmp_path / "ws").exists()  # refused before any work
+
+
+def test_address_without_the_ray_engine_is_a_usage_error(raw: Path, tmp_path: Path) -> None:
+    cli = Path(sys.executable).with_name("ved-data")
+    result = subprocess.run([str(cli), "ingest", str(raw), "--task", "pour_balls", "-w", str(tmp_path / "ws"),
+                             "--address", "auto"], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and "--address: needs --engine ray" in " ".join(result.stderr.split()), result.stderr
