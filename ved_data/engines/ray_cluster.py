@@ -84,8 +84,8 @@ class RayEngine:
             began = time.perf_counter()
             ray.init(address=self.address, num_cpus=self.local_cpus if self.address is None else None,
                      include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
-            logger.info("ray: %s in %.1f s (%s)", "started a local cluster" if self.address is None else "connected",
-                        time.perf_counter() - began, _describe_resources(ray.cluster_resources()))
+            logger.info("ray: cluster ready in %.1f s (%s)", time.perf_counter() - began,
+                        _describe_resources(ray.cluster_resources()))
         try:
             check_cluster(ray, Path(os.path.abspath(ws.root)), Path(os.path.abspath(raw_root)), self)
             yield RayRun(self, ray)
