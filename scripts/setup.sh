@@ -3,6 +3,8 @@
 #   1. Debian packages open3d / video encoding need (skipped when present),
 #   2. the Python 3.12 environment from uv.lock into .venv (uv's cache makes a re-run or a fresh
 #      clone take seconds; a stamp keyed on the dependency files skips even that when unchanged),
+#      with the optional `ray` extra for `--engine ray` (docs/ray.md), whose tests start a real local
+#      cluster (it adds ~7 s to a fresh set-up and ~250 MB to .venv),
 #      with its bytecode compiled once here: where PYTHONDONTWRITEBYTECODE is set (as on CI and
 #      in many containers) every `import lerobot` would otherwise compile torch and lerobot anew,
 #      in every command and every worker (see docs/throughput.md),
@@ -52,7 +54,7 @@ if [ -f .venv/.ved-data-stamp ] && [ "$(cat .venv/.ved-data-stamp)" = "$STAMP_KE
 else
   log "syncing .venv from uv.lock (key $STAMP_KEY; uv's cache makes this fast after the first time)"
   start=$(date +%s)
-  "$PY" -m uv sync --frozen --python "$PY" --quiet --compile-bytecode
+  "$PY" -m uv sync --frozen --python "$PY" --quiet --compile-bytecode --extra ray
   echo "$STAMP_KEY" > .venv/.ved-data-stamp
   log "environment ready in $(( $(date +%s) - start )) s"
 fi

@@ -128,7 +128,7 @@ class DiskFullError(VedError):
 NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
 
 
-def _record_failure(ws: Workspace, episode: str, stage: Stage, key: str, reason: str) -> None:
+def record_failure(ws: Workspace, episode: str, stage: Stage, key: str, reason: str) -> None:
     try:
         write_json_atomic(ws.failure_file(episode, stage.name), {"stage": stage.name, "key": key, "reason": reason})
     except OSError as error:  # e.g. the disk that just filled up; the failure is still reported
@@ -206,7 +206,7 @@ def run_stage(
         reason = describe_os_error(error) if isinstance(error, OSError) else str(error)
         logger.warning("%s: stage %s failed: %s", failure_owner or stage_root.parent.name, stage.name, reason)
         if failure_owner is not None:
-            _record_failure(ws, failure_owner, stage, key, reason)
+            record_failure(ws, failure_owner, stage, key, reason)
         return StageOutcome(stage.name, "failed", key, time.perf_counter() - started, reason)
     if failure_owner is not None:
         _clear_failure(ws, failure_owner, stage)
@@ -233,7 +233,7 @@ def run_episode(
     except VedError as error:
         ingest = stage_by_name("ingest")
         logger.warning("%s: cannot be opened: %s", name, error)
-        _record_failure(ws, name, ingest, "unopenable", str(error))
+        record_failure(ws, name, ingest, "unopenable", str(error))
         report.outcomes.append(StageOutcome("ingest", "failed", reason=str(error)))
         return report
     keys: dict[str, tuple[Path, str]] = {}
@@ -288,6 +288,18 @@ def _single_threaded_workers():
                 os.environ[name] = value
 
 
+def sweep_leftovers(ws: Workspace) -> int:
+    """Remove the temporary folders an interrupted run (or a killed worker) left; returns how many.
+
+    Called by a run that holds the workspace lock, before it starts work (and by the Ray engine
+    again once every task has ended, for the folders of workers killed during the run).
+    """
+    swept = remove_leftovers(ws.episodes_root) + remove_leftovers(ws.datasets_root)
+    if swept:
+        logger.info("removed %d temporary folder(s) left by an interrupted run", swept)
+    return swept
+
+
 def default_jobs() -> int:
     return max(1, os.cpu_count() or 1)
 
@@ -308,9 +320,7 @@ def run_episodes(
     of episodes. One failing episode never stops the others.
     """
     ws.root.mkdir(parents=True, exist_ok=True)
-    swept = remove_leftovers(ws.episodes_root) + remove_leftovers(ws.datasets_root)
-    if swept:
-        logger.info("removed %d temporary folder(s) left by an interrupted run", swept)
+    sweep_leftovers(ws)
     report = RunReport()
     results: dict[str, EpisodeReport] = {}
     if jobs <= 1 or len(episode_folders) <= 1:
