@@ -19,11 +19,14 @@ from typing import Iterator, Optional
 import typer
 from rich.console import Console
 from rich.logging import RichHandler
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from ved_data.errors import VedError
+from ved_data_cli.engine_options import AddressOpt, EngineOpt, RetriesOpt, ShardsOpt, TaskCpusOpt, TaskMemoryOpt, build_engine
 from ved_data.workspace import DEFAULT_WORKSPACE, describe_os_error
+from ved_data_cli.input_options import FormatOpt, TopicOpt, parse_topics
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_PARTIAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -102,20 +105,25 @@ def _print_run_summary(report) -> None:
 
 @app.command()
 def ingest(
-    raw: Path = typer.Argument(..., help="Raw root: one folder per episode (see schemas/capture.schema.json)."),
+    raw: Path = typer.Argument(..., help="Raw root (one folder per episode, schemas/capture.schema.json), or recordings: .mkv, ROS bags, RealSense, RISE (README: input readers)."),
     task: str = typer.Option(..., "--task", "-t", help="Recipe name in pipelines/ (or a path to a .toml)."),
     workspace: Path = WorkspaceOpt,
     jobs: int = JobsOpt,
     overrides: Optional[list[str]] = SetOpt,
     wait: bool = WaitOpt,
+    fmt: Optional[str] = FormatOpt,
+    topics: Optional[list[str]] = TopicOpt,
+    engine: str = EngineOpt, address: Optional[str] = AddressOpt, task_cpus: float = TaskCpusOpt,
+    task_memory: float = TaskMemoryOpt, max_retries: int = RetriesOpt,
 ) -> None:
     """Validate raw captures and run ingest → hands → masks → frames → actions for every episode."""
     from ved_data import api
-    from ved_data.capture import discover_episodes
 
-    total = len(discover_episodes(raw))
+    runner = build_engine(engine, _jobs(jobs), address, task_cpus, task_memory, max_retries)
+    total = api.count_episodes(raw, fmt)
     with _episode_progress(total, "ingest") as (advance, stage_started):
-        report = api.ingest(raw, task, workspace, overrides, _jobs(jobs), advance, stage_started, wait=wait)
+        report = api.ingest(raw, task, workspace, overrides, _jobs(jobs), advance, stage_started, wait=wait,
+                            fmt=fmt, topics=parse_topics(topics), engine=runner)
     _print_run_summary(report)
     ok = sum(1 for e in report.episodes if e.failed is None)
     out.print(f"ingested {ok}/{len(report.episodes)} episode(s) into {workspace}")
@@ -143,6 +151,8 @@ def canonicalize(
     jobs: int = JobsOpt,
     overrides: Optional[list[str]] = SetOpt,
     wait: bool = WaitOpt,
+    engine: str = EngineOpt, address: Optional[str] = AddressOpt, task_cpus: float = TaskCpusOpt,
+    task_memory: float = TaskMemoryOpt, max_retries: int = RetriesOpt, export_shards: int = ShardsOpt,
 ) -> None:
     """Remove the embodiment, add the CER, and export a LeRobot v3 dataset."""
     from ved_data import api
@@ -154,12 +164,13 @@ def canonicalize(
         cer_design=cer, variant=variant, state=state, with_depth=with_depth,
         keep_original_views=keep_original_views, output=output, repo_id=repo_id,
     )
+    runner = build_engine(engine, _jobs(jobs), address, task_cpus, task_memory, max_retries, export_shards)
     ws = api.Workspace(workspace)
     total = len(api.raw_episode_folders(ws, api.load_state(ws)))
     try:
         with _episode_progress(total, "canonicalize") as (advance, stage_started):
             result = api.canonicalize(workspace, options, overrides, _jobs(jobs), advance, stage_started,
-                                      wait=wait, force_output=force)
+                                      wait=wait, force_output=force, engine=runner)
     except api.NothingSucceededError as error:
         if error.report is not None:
             _print_run_summary(error.report)
@@ -203,7 +214,7 @@ def clean(
 
 
 # Commands that live in their own modules; each defines `register(app)` (kept small and separate).
-COMMAND_MODULES = ("bench_cmd", "view_cmd", "push_cmd", "augment_cmd", "diagnose_cmd")
+COMMAND_MODULES = ("bench_cmd", "view_cmd", "push_cmd", "augment_cmd", "diagnose_cmd", "robot_cmd", "convert_cmd")
 
 
 def _register_command_modules() -> None:
@@ -260,7 +271,7 @@ def _click_errors() -> tuple[type[BaseException], ...]:
 
 
 def _error_line(message: str, code: int) -> None:
-    console.print(f"[bold red]error:[/bold red] {message}", markup=True, highlight=False)
+    console.print(f"[bold red]error:[/bold red] {escape(message)}", markup=True, highlight=False)  # paths may hold [...]
     sys.exit(code)
 
 

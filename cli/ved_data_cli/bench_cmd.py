@@ -1,4 +1,4 @@
-"""`ved-data bench hands|retarget|real|canonical|loader|pipeline|jobs|augment`: print benchmark figures (and JSON with --json)."""
+"""`ved-data bench hands|retarget|real|canonical|loader|pipeline|jobs|augment|deploy|readers`: print benchmark figures (and JSON with --json)."""
 
 from __future__ import annotations
 
@@ -46,6 +46,14 @@ def hands(
     figures = bench_hands(episodes, frames, noise, seed, fps, EXAMPLE_RAW if with_example else None,
                           condition_episodes=conditions)
     _show("bench hands", figures, as_json)
+
+
+@bench_app.command("readers")
+def readers(as_json: bool = JsonOpt) -> None:
+    """Azure Kinect registration (edge offsets, ms/frame) and conversion frames/s and memory per input format."""
+    from ved_data.bench.readers import bench_readers
+
+    _show("bench readers", bench_readers(), as_json)
 
 
 @bench_app.command("retarget")
@@ -125,12 +133,19 @@ def jobs(
     frames: int = typer.Option(12, help="Frames per generated episode."),
     jobs: list[int] = typer.Option([1, 2], "--jobs", help="Worker counts to compare (repeatable)."),
     raw: Optional[Path] = typer.Option(None, help="Use this raw root instead of generating one."),
+    engine: str = typer.Option("local", "--engine", help="'ray': also `ingest --engine ray`, its fixed costs and a simulated scaling series."),
+    scaling_workers: list[int] = typer.Option([1, 2, 4], "--scaling-workers", help="--engine ray: Ray worker counts of the scaling series (repeatable)."),
+    episodes_per_worker: int = typer.Option(8, help="--engine ray: episodes per worker in the scaling series."),
     as_json: bool = JsonOpt,
 ) -> None:
-    """Wall time and peak memory of `ingest --jobs N`, and whether outputs are byte-identical."""
+    """Wall time and peak memory of `ingest --jobs N` (and `--engine ray`), and whether outputs are byte-identical."""
     from ved_data.bench.parallel import bench_jobs
 
-    _show("bench jobs", bench_jobs(episodes, frames, tuple(jobs), raw=raw), as_json)
+    if engine not in ("local", "ray"):
+        raise typer.BadParameter(f"must be 'local' or 'ray', got {engine!r}", param_hint="--engine")
+    engines = ("local", "ray") if engine == "ray" else ("local",)
+    _show("bench jobs", bench_jobs(episodes, frames, tuple(jobs), raw=raw, engines=engines,
+                                   scaling_workers=tuple(scaling_workers), episodes_per_worker=episodes_per_worker), as_json)
 
 
 @bench_app.command("augment")
@@ -143,6 +158,18 @@ def augment(
     from ved_data.bench.augment import bench_augment_cli
 
     _show("bench augment", bench_augment_cli(dataset, samples, EXAMPLE_RAW), as_json)
+
+
+@bench_app.command("deploy")
+def deploy(
+    repeats: int = typer.Option(30, help="Rounds; each runs every mode once, round-robin."),
+    frame: Optional[Path] = typer.Option(None, help="Folder with TUM_color.png / TUM_depth.png (default: tests/data/rgbd_tum_desk)."),
+    as_json: bool = JsonOpt,
+) -> None:
+    """Added latency per 640x480 frame on one core of the live canonicalizer (mask_cer, cer_only) over the plain cloud path, and vs Open3D."""
+    from ved_data.bench.deploy import DESK_FRAME_DIR, bench_deploy
+
+    _show("bench deploy", bench_deploy(repeats, frame or DESK_FRAME_DIR), as_json)
 
 
 def register(app: typer.Typer) -> None:

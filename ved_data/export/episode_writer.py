@@ -302,6 +302,9 @@ def create_bounded_dataset(
     with `BlockingVideoEncoder`; use `add_frame` / `save_episode` / `finalize` as usual."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    missing = [key for key in SPILLED_KEYS if key not in features]
+    if missing:
+        raise ValueError(f"a ved-data dataset needs the features {', '.join(missing)} (see dataset_features)")
     dataset = LeRobotDataset.create(repo_id=repo_id, fps=fps, features=features, root=root, use_videos=True,
                                     rgb_encoder=rgb_encoder)
     writer = dataset.writer

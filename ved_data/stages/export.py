@@ -17,13 +17,13 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ved_data import __version__, artifacts
+from ved_data import artifacts
 from ved_data.capture import CaptureMeta, read_color
 from ved_data.errors import StageError
-from ved_data.export.episode_writer import create_bounded_dataset
+from ved_data.export.lerobot_features import dataset_features, observation_features, pack_cloud
 from ved_data.export.prefetch import prefetched
-from ved_data.native_output import captured_native_output
-from ved_data.export.lerobot_features import ACTION_NAMES, dataset_features, pack_cloud
+from ved_data.export.writer import (PROVENANCE_FILE, VIDEO_ENCODER, frame_targets, lerobot_dataset_writer, sort_stats_keys,
+                                    write_provenance)
 from ved_data.recipe import Recipe
 from ved_data.stages.base import RunOptions, Stage, StageContext
 
@@ -31,7 +31,6 @@ logger = logging.getLogger(__name__)
 
 DATASET_DIR = "dataset"
 SUMMARY_FILE = "summary.json"
-PROVENANCE_FILE = "meta/ved_data.json"
 
 
 def default_repo_id(recipe: Recipe, options: RunOptions) -> str:
@@ -39,24 +38,14 @@ def default_repo_id(recipe: Recipe, options: RunOptions) -> str:
     return options.repo_id or f"ved-data/{recipe.task.name}_{options.variant.replace('+', '_')}_{design}"
 
 
-# The RGB videos' encoder, in lerobot's encoder settings. H.264 (libx264, "veryfast") instead of
-# lerobot's default SVT-AV1: it encodes two to three times faster and lerobot's default loader decodes a
-# random frame faster, at about the same size per frame and slightly lower PSNR (figures in
-# docs/throughput.md). A keyframe every 2 frames, as lerobot's default, keeps random access cheap.
-VIDEO_ENCODER: dict[str, Any] = {"vcodec": "h264", "pix_fmt": "yuv420p", "g": 2, "crf": 23, "preset": "veryfast"}
-
-
-def rgb_encoder():
-    """lerobot's encoder config for `VIDEO_ENCODER` (lerobot records it in the dataset's info.json)."""
-    from lerobot.configs import RGBEncoderConfig
-
-    return RGBEncoderConfig(**VIDEO_ENCODER)
-
-
 class ExportStage(Stage):
     name = "export"
     version = 3  # 3: H.264 video, streamed to the encoder (no PNG), data written in row groups
     per_episode = False
+    #: Seed of the first frame's cloud subsampling (each frame's seed is its index in the dataset).
+    #: A shard of a sharded export (ved_data.engines.sharded_export) starts after the frames of the
+    #: shards before it, so the merged dataset holds the same clouds as a single-machine export.
+    first_frame_index: int = 0
 
     def params(self, recipe: Recipe, options: RunOptions) -> dict[str, Any]:
         return {
@@ -90,54 +79,44 @@ class ExportStage(Stage):
         )
         root = ctx.output / DATASET_DIR
         repo_id = default_repo_id(recipe, options)
-        dataset = create_bounded_dataset(repo_id, int(round(fps)), features, root, rgb_encoder=rgb_encoder())
         total_frames = 0
         frames_subsampled = 0
         per_episode: dict[str, int] = {}
-        global_index = 0
+        global_index = self.first_frame_index
         lerobot_episodes = 0
-        with captured_native_output("lerobot export"):
-            try:
-                for episode in episodes:
-                    frames = artifacts.load_table(ctx.inputs[f"{episode}/ingest"] / artifacts.FRAMES_TABLE)
-                    actions = artifacts.load_table(ctx.inputs[f"{episode}/actions"] / artifacts.ACTIONS_TABLE)
-                    clouds = artifacts.CloudSequence(ctx.inputs[f"{episode}/canonical"] / artifacts.CLOUDS_FILE)
-                    views = artifacts.ViewSequence(ctx.inputs[f"{episode}/canonical"] / artifacts.VIEWS_FILE)
-                    kept = np.flatnonzero(actions["kept"])
-                    if len(kept) != len(clouds):
-                        raise StageError(f"{episode}: {len(kept)} kept frames but {len(clouds)} clouds")
-                    cloud_of_row = {int(row): i for i, row in enumerate(kept)}
-                    segments = [np.flatnonzero(actions["segment"] == s) for s in np.unique(actions["segment"][kept])]
-                    images_of = frame_images(views, frames, cloud_of_row, recipe.export.camera_key, options)
-                    for rows in segments:  # a long tracking gap splits an episode (recipe filter.long_gap = "split")
-                        for frame_row, images in zip(rows, prefetched(images_of, rows)):
-                            points, labels = clouds[cloud_of_row[int(frame_row)]]
-                            flat, packed_labels, subsampled = pack_cloud(points, labels, recipe.export.num_points, seed=global_index)
-                            frames_subsampled += int(subsampled)
-                            state = actions["state"][frame_row].astype(np.float32)
-                            frame: dict[str, Any] = {
-                                **images,
-                                "action": actions["action_cam"][frame_row].astype(np.float32),
-                                "point_cloud": flat,
-                                "point_cloud_label": packed_labels,
-                                "cer.pose": state[:9],
-                                "cer.width": state[9:10],
-                                "phase": np.asarray([actions["phase"][frame_row]], dtype=np.int64),
-                                "recovery_eligible": np.asarray([bool(actions["recovery_eligible"][frame_row])]),
-                                "task": recipe.task.description,
-                            }
-                            if with_state:
-                                frame["observation.state"] = state
-                            dataset.add_frame(frame)
-                            global_index += 1
-                        dataset.save_episode()
-                        lerobot_episodes += 1
-                    per_episode[episode] = len(kept)
-                    total_frames += len(kept)
-                    logger.info("exported %s: %d frames", episode, len(kept))
-            finally:
-                dataset.finalize()
-        sort_stats_keys(root)
+        with lerobot_dataset_writer(root, repo_id, int(round(fps)), features) as dataset:
+            for episode in episodes:
+                frames = artifacts.load_table(ctx.inputs[f"{episode}/ingest"] / artifacts.FRAMES_TABLE)
+                actions = artifacts.load_table(ctx.inputs[f"{episode}/actions"] / artifacts.ACTIONS_TABLE)
+                clouds = artifacts.CloudSequence(ctx.inputs[f"{episode}/canonical"] / artifacts.CLOUDS_FILE)
+                views = artifacts.ViewSequence(ctx.inputs[f"{episode}/canonical"] / artifacts.VIEWS_FILE)
+                kept = np.flatnonzero(actions["kept"])
+                if len(kept) != len(clouds):
+                    raise StageError(f"{episode}: {len(kept)} kept frames but {len(clouds)} clouds")
+                cloud_of_row = {int(row): i for i, row in enumerate(kept)}
+                segments = [np.flatnonzero(actions["segment"] == s) for s in np.unique(actions["segment"][kept])]
+                images_of = frame_images(views, frames, cloud_of_row, recipe.export.camera_key, options)
+                for rows in segments:  # a long tracking gap splits an episode (recipe filter.long_gap = "split")
+                    for frame_row, images in zip(rows, prefetched(images_of, rows)):
+                        points, labels = clouds[cloud_of_row[int(frame_row)]]
+                        flat, packed_labels, subsampled = pack_cloud(points, labels, recipe.export.num_points, seed=global_index)
+                        frames_subsampled += int(subsampled)
+                        state = actions["state"][frame_row].astype(np.float32)
+                        frame: dict[str, Any] = observation_features(
+                            flat, packed_labels, images["view"], state, recipe.export.camera_key,
+                            with_state, images.get("depth_view_mm"),
+                        )
+                        frame.update(frame_targets(actions["action_cam"][frame_row], actions["phase"][frame_row],
+                                                   actions["recovery_eligible"][frame_row], recipe.task.description))
+                        if options.keep_original_views:
+                            frame[f"original.images.{recipe.export.camera_key}"] = images["original"]
+                        dataset.add_frame(frame)
+                        global_index += 1
+                    dataset.save_episode()
+                    lerobot_episodes += 1
+                per_episode[episode] = len(kept)
+                total_frames += len(kept)
+                logger.info("exported %s: %d frames", episode, len(kept))
         ctx.count("episodes", lerobot_episodes)
         ctx.count("frames", total_frames)
         ctx.count("frames_subsampled", frames_subsampled)
@@ -151,54 +130,27 @@ class ExportStage(Stage):
             "frames_subsampled": frames_subsampled,
             "num_points": recipe.export.num_points,
         }
-        provenance = {
-            "ved_data_version": __version__,
-            "recipe_hash": recipe.digest(),
-            "recipe": recipe.model_dump(mode="json"),
-            "variant": options.variant,
-            "cer_design": options.cer_design or recipe.cer.design,
-            "state": options.state,
-            "camera": first.model_dump(mode="json"),
-            "workspace_crop": {"min": list(recipe.workspace.min), "max": list(recipe.workspace.max)},
-            "voxel_size": recipe.cloud.voxel_size,
-            "action_names": ACTION_NAMES,
-            "point_cloud_layout": "flattened (N, 6): xyz metres in the camera frame, rgb in [0, 1]; labels 0 pad, 1 scene, 2 CER",
-            "counts": summary,
-        }
-        (root / PROVENANCE_FILE).write_text(json.dumps(provenance, indent=2))
+        write_provenance(root, recipe, options.variant, options.cer_design or recipe.cer.design, options.state,
+                         first.model_dump(mode="json"), summary)
         (ctx.output / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
 
 
 def frame_images(views: artifacts.ViewSequence, frames: dict, cloud_of_row: dict[int, int], camera_key: str,
                  options: RunOptions) -> Callable[[int], dict[str, np.ndarray]]:
-    """`images_of(frame_row)`: that frame's image features. Decoding is most of their cost, so the
-    export computes them a few frames ahead on a thread (`prefetched`)."""
-    image_key = f"observation.images.{camera_key}"
+    """`images_of(frame_row)`: that frame's canonical view (and depth view, original frame when asked).
+    Decoding is most of their cost, so the export computes them a few frames ahead on a thread
+    (`prefetched`)."""
 
     def images_of(frame_row: int) -> dict[str, np.ndarray]:
         cloud_index = cloud_of_row[int(frame_row)]
-        images = {image_key: views[cloud_index]}
+        images = {"view": views[cloud_index]}
         if options.with_depth:
-            images[f"{image_key}_depth"] = views.depth_mm(cloud_index)[:, :, None]
+            images["depth_view_mm"] = views.depth_mm(cloud_index)
         if options.keep_original_views:
-            images[f"original.images.{camera_key}"] = read_color(
-                Path(frames["color_path"][frame_row]), int(frames["frame_index"][frame_row])
-            )
+            images["original"] = read_color(Path(frames["color_path"][frame_row]), int(frames["frame_index"][frame_row]))
         return images
 
     return images_of
-
-
-def sort_stats_keys(root: Path) -> None:
-    """Rewrite `meta/stats.json` with its keys sorted, so identical inputs give identical bytes.
-
-    lerobot's `aggregate_stats` collects the feature keys in a set, so their order (and the file's
-    bytes) changes from run to run with Python's string hashing. Written as lerobot writes it.
-    """
-    path = root / "meta" / "stats.json"
-    if path.is_file():
-        stats = json.loads(path.read_text())
-        path.write_text(json.dumps(stats, indent=4, ensure_ascii=False, sort_keys=True))
 
 
 def dataset_summary(export_dir: Path) -> dict[str, Any]:
