@@ -29,6 +29,7 @@ logger = logging.getLogger(__name__)
 Policy = Callable[[dict[str, Any]], Any]
 FACTORY_MARK = "__ved_policy_factory__"
 LEROBOT_CONFIG_FILE = "config.json"
+CLOUD_KEYS = ("point_cloud", "point_cloud_label")
 
 
 class PolicyLoadError(VedError, ValueError):
@@ -88,6 +89,8 @@ class LeRobotPolicy:
         from lerobot.configs.policies import PreTrainedConfig
         from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
+        import ved_data.policy  # noqa: F401  registers ved_pointnet and lets the cloud through lerobot's processors
+
         self.config = PreTrainedConfig.from_pretrained(str(path))
         self.config.device = device
         self.policy = get_policy_class(self.config.type).from_pretrained(str(path), config=self.config)
@@ -101,7 +104,12 @@ class LeRobotPolicy:
         missing = [k for k in self.input_keys if k not in obs]
         if missing:
             raise PolicyLoadError(f"the policy needs {', '.join(missing)}, which the diagnostic observation lacks (try --rgb composite)")
-        batch: dict[str, Any] = {k: torch.as_tensor(np.asarray(obs[k]))[None] for k in self.input_keys}
+        # Every observation.* key goes in, not only the policy's inputs: lerobot's processors need an
+        # observation even for a policy whose only input is the cloud, which sits outside lerobot's
+        # features (a point-cloud policy reads it beside them) and is passed when present.
+        extra = [k for k in obs if (k.startswith("observation.") or k in CLOUD_KEYS) and k not in self.input_keys]
+        keys = self.input_keys + extra
+        batch: dict[str, Any] = {k: torch.as_tensor(np.asarray(obs[k]))[None] for k in keys}
         batch["task"] = [obs.get("task", "")]
         with torch.no_grad():
             self.policy.reset()
