@@ -213,23 +213,30 @@ class ViewWriter:
     drawn, so each view is stored as the box around its changed pixels (`patches.u8`, raw) and
     read back as "decode the raw frame, paste the patch": writing costs next to nothing, reading
     one PNG decode, and the raw data are never modified. The depth view (only with --with-depth)
-    is stored alike against the raw depth in millimetres (`depth_patches.u16`). `index.npz` holds
+    is stored alike against the raw depth in millimetres (`depth_patches.u16`), and the CER-free view
+    (only with --with-background) against the raw colour (`background_patches.u8`). `index.npz` holds
     frame_index, the raw colour and depth paths, the boxes, the offsets and the depth scale.
     """
 
-    def __init__(self, folder: Path, depth_scale: float, with_depth: bool):
+    def __init__(self, folder: Path, depth_scale: float, with_depth: bool, with_background: bool = False):
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.depth_scale = float(depth_scale)
         self.color = _PatchStream(self.folder / "patches.u8", "u1")
         self.depth = _PatchStream(self.folder / "depth_patches.u16", "<u2") if with_depth else None
+        self.background = _PatchStream(self.folder / "background_patches.u8", "u1") if with_background else None
         self.frame_index: list[int] = []
         self.color_paths: list[str] = []
         self.depth_paths: list[str] = []
 
     def add(self, frame_index: int, color_path: Path, depth_path: Path, view: np.ndarray, raw_color: np.ndarray,
-            depth_view_mm: np.ndarray | None = None, raw_depth_mm: np.ndarray | None = None) -> None:
+            depth_view_mm: np.ndarray | None = None, raw_depth_mm: np.ndarray | None = None,
+            background_view: np.ndarray | None = None) -> None:
         self.color.add(view, raw_color)
+        if self.background is not None:
+            if background_view is None:
+                raise VedError(f"frame {frame_index}: the CER-free view was asked for but not given")
+            self.background.add(background_view, raw_color)
         if self.depth is not None:
             if depth_view_mm is None or raw_depth_mm is None:
                 raise VedError(f"frame {frame_index}: the depth view was asked for but not given")
@@ -245,7 +252,7 @@ class ViewWriter:
             "depth_path": np.asarray(self.depth_paths, dtype=str),
             "depth_scale": np.asarray(self.depth_scale),
         }
-        for name, stream in (("color", self.color), ("depth", self.depth)):
+        for name, stream in (("color", self.color), ("depth", self.depth), ("background", self.background)):
             if stream is not None:
                 stream.file.close()
                 arrays[f"{name}_boxes"] = np.asarray(stream.boxes, dtype=np.int32).reshape(-1, 4)
@@ -276,6 +283,10 @@ class ViewSequence:
         if self.has_depth:
             self._depth = (index["depth_boxes"], index["depth_offsets"],
                            _raw_array(self.folder / "depth_patches.u16", "<u2", int(index["depth_offsets"][-1])))
+        self.has_background = "background_boxes" in index
+        if self.has_background:
+            self._background = (index["background_boxes"], index["background_offsets"],
+                                _raw_array(self.folder / "background_patches.u8", "u1", int(index["background_offsets"][-1])))
 
     def __len__(self) -> int:
         return len(self.frame_index)
@@ -293,6 +304,14 @@ class ViewSequence:
         from ved_data.capture import read_color
 
         return self._paste(read_color(Path(self.color_paths[k]), int(self.frame_index[k])), self._color, k)
+
+    def background(self, k: int) -> np.ndarray:
+        """(H, W, 3) uint8 CER-free canonical view of the k-th kept frame (only if it was stored)."""
+        from ved_data.capture import read_color
+
+        if not self.has_background:
+            raise VedError(f"{self.folder}: no CER-free view was stored (canonicalize with --with-background)")
+        return self._paste(read_color(Path(self.color_paths[k]), int(self.frame_index[k])), self._background, k)
 
     def depth_mm(self, k: int) -> np.ndarray:
         from ved_data.capture import read_depth_raw

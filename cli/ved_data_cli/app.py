@@ -136,6 +136,7 @@ def canonicalize(
     state: str = typer.Option("cer", "--state", help="observation.state: 'cer' (CER pose + width) or 'none'."),
     with_depth: bool = typer.Option(False, "--with-depth", help="Add the canonical depth as a depth video."),
     keep_original_views: bool = typer.Option(False, "--keep-original-views", help="Also store the raw RGB view."),
+    with_background: bool = typer.Option(False, "--with-background", help="Also store the CER-free canonical view, so on-the-fly augmentation re-draws the RGB view."),
     output: Optional[Path] = typer.Option(None, "--output", "-o", help="Copy the dataset here (default: <workspace>/lerobot/<repo_id>); must be new, empty or a dataset ved-data wrote."),
     force: bool = typer.Option(False, "--force", help="Replace --output even if it holds files ved-data did not write."),
     repo_id: Optional[str] = typer.Option(None, "--repo-id", help="Dataset repo id (default ved-data/<task>_<variant>_<cer>)."),
@@ -152,7 +153,7 @@ def canonicalize(
         raise typer.BadParameter(f"must be 'cer' or 'none', got {state!r}", param_hint="--state")
     options = RunOptions(
         cer_design=cer, variant=variant, state=state, with_depth=with_depth,
-        keep_original_views=keep_original_views, output=output, repo_id=repo_id,
+        keep_original_views=keep_original_views, output=output, repo_id=repo_id, with_background=with_background,
     )
     ws = api.Workspace(workspace)
     total = len(api.raw_episode_folders(ws, api.load_state(ws)))

@@ -2,8 +2,8 @@
 
 Why: an image policy reads `observation.images.<cam>`, the canonical view with the CER drawn in
 black. When the CER moves, the view must move with it. Exactly that is only possible from a
-CER-free background view of the same frame (`render_cer_view`), which the export does not write
-yet. Without it, `replace_cer_in_view` approximates one: the pixels the old CER covered (its
+CER-free background view of the same frame (`render_cer_view`), which the export writes with
+`canonicalize --with-background`. Without it, `replace_cer_in_view` approximates one: the pixels the old CER covered (its
 projected footprint, slightly grown) are filled from a CER-free median over the episode's views
 (`episode_cer_free_background`), then the new CER is drawn. That is a composite, so copy-paste
 artefacts are possible where the scene changed between frames (e.g. a moved object behind the old

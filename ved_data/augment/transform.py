@@ -11,8 +11,8 @@ the sample is returned unchanged (outcome `gave_up`). An accepted T̃ changes:
 - `cer.pose`, `cer.width`, `observation.state`: T̃ and the unchanged width w;
 - `action`, `action_is_pad`: the recovery T̃ → T_t, then the demonstration (`recovery_action_chunk`);
 - `observation.images.<cam>`: re-rendered onto `observation.images.<cam>_background` when the
-  dataset has that CER-free view; otherwise left as it is (the image still shows the CER at T_t —
-  image policies then see no augmentation; the export does not write the background view yet).
+  dataset has that CER-free view (`canonicalize --with-background`); otherwise left as it is (the
+  image still shows the CER at T_t — image policies then see no augmentation).
 
 Everything else (task, indices, timestamps, phase, eligibility) is untouched, and so is every
 non-eligible sample; with p = 0 the transform is the identity.
@@ -33,12 +33,10 @@ from ved_data.augment.config import AugmentConfig, DatasetGeometry, as_float64
 from ved_data.augment.recovery import perturb_pose, recovery_action_chunk, recovery_trajectory, sample_perturbation
 from ved_data.augment.render import chw_float_to_hwc_uint8, hwc_uint8_to_chw_float, render_cer_view
 from ved_data.cer import cer_points, cer_template
-from ved_data.export.lerobot_features import LABEL_CER, LABEL_SCENE, POINT_CHANNELS, pack_cloud
+from ved_data.export.lerobot_features import BACKGROUND_SUFFIX, LABEL_CER, LABEL_SCENE, POINT_CHANNELS, pack_cloud
 from ved_data.geometry.rotations import make_pose, rotation_from_6d
 
 logger = logging.getLogger(__name__)
-
-BACKGROUND_SUFFIX = "_background"
 
 
 class AugmentOutcome(str, Enum):

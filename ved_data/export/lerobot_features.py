@@ -22,6 +22,9 @@ ACTION_NAMES = ["x", "y", "z", "r00", "r10", "r20", "r01", "r11", "r21", "width"
 CER_POSE_NAMES = ACTION_NAMES[:9]
 POINT_CHANNELS = 6
 LABEL_PADDING, LABEL_SCENE, LABEL_CER = 0, 1, 2
+# observation.images.<cam> + this: the CER-free canonical view (export --with-background), from which
+# the on-the-fly augmentation re-draws the RGB view with a moved CER.
+BACKGROUND_SUFFIX = "_background"
 
 
 def dataset_features(
@@ -31,6 +34,7 @@ def dataset_features(
     with_state: bool,
     with_depth: bool = False,
     keep_original_views: bool = False,
+    with_background: bool = False,
 ) -> dict[str, dict]:
     """LeRobot `features` for a ved-data export."""
     height, width, _ = image_shape
@@ -56,6 +60,12 @@ def dataset_features(
             "shape": (height, width, 1),
             "names": ["height", "width", "channels"],
             "info": {"is_depth_map": True},
+        }
+    if with_background:
+        features[f"observation.images.{camera_key}{BACKGROUND_SUFFIX}"] = {
+            "dtype": "video",
+            "shape": (height, width, 3),
+            "names": ["height", "width", "channels"],
         }
     if keep_original_views:
         features[f"original.images.{camera_key}"] = {

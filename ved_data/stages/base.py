@@ -31,6 +31,7 @@ class RunOptions:
     state: str = "cer"
     with_depth: bool = False
     keep_original_views: bool = False
+    with_background: bool = False  # also the CER-free canonical view (on-the-fly augmentation re-draws the RGB view on it)
     dataset_name: str | None = None
     output: Path | None = None
     repo_id: str | None = None

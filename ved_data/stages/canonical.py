@@ -78,6 +78,8 @@ class CanonicalStage(Stage):
             "workspace": [list(recipe.workspace.min), list(recipe.workspace.max)],
             "gripper": recipe.gripper.model_dump(mode="json"),
             "with_depth": options.with_depth,
+            # Only when asked for, so that the cache keys of runs without it stay what they were.
+            **({"with_background": True} if options.with_background else {}),
         }
 
     def run(self, ctx: StageContext) -> None:
@@ -132,7 +134,7 @@ class CanonicalStage(Stage):
         written = 0
         mask_stream = artifacts.iter_masks(masks_path)
         with artifacts.CloudWriter(ctx.output / artifacts.CLOUDS_FILE) as clouds, \
-                artifacts.ViewWriter(ctx.output / artifacts.VIEWS_FILE, meta.depth_scale, options.with_depth) as views:
+                artifacts.ViewWriter(ctx.output / artifacts.VIEWS_FILE, meta.depth_scale, options.with_depth, options.with_background) as views:
             for row, frame_mask in enumerate(mask_stream):
                 if row not in kept_set:
                     continue
@@ -142,6 +144,7 @@ class CanonicalStage(Stage):
                 cloud = [np.concatenate([xyz, rgb], axis=1)]
                 label = [np.full(len(xyz), LABEL_SCENE, dtype=np.uint8)]
                 view = fill_embodiment(color, frame_mask, background, seen) if remove_embodiment else color
+                cer_free_view = view  # what --with-background stores: the canonical view before the CER is drawn
                 cer = None
                 if add_cer:
                     pose = actions["pose"][row].astype(np.float64)
@@ -158,7 +161,8 @@ class CanonicalStage(Stage):
                     view_depth = canonical_depth(depth, mask, background_depth, cer, intrinsics, voxel)
                     depth_view_mm, raw_depth_mm = artifacts.depth_to_mm(view_depth), artifacts.depth_to_mm(depth)
                 views.add(frame_number, Path(frames["color_path"][row]), Path(frames["depth_path"][row]),
-                          view, color, depth_view_mm, raw_depth_mm)
+                          view, color, depth_view_mm, raw_depth_mm,
+                          cer_free_view if options.with_background else None)
                 ctx.count("scene_points_total", len(xyz))
                 written += 1
         if written != len(kept):

@@ -21,7 +21,7 @@ from ved_data.capture import CaptureMeta, read_color
 from ved_data.errors import StageError
 from ved_data.export.cloud_stats import per_channel_cloud_stats
 from ved_data.native_output import captured_native_output
-from ved_data.export.lerobot_features import ACTION_NAMES, dataset_features, pack_cloud
+from ved_data.export.lerobot_features import ACTION_NAMES, BACKGROUND_SUFFIX, dataset_features, pack_cloud
 from ved_data.recipe import Recipe
 from ved_data.stages.base import RunOptions, Stage, StageContext
 
@@ -50,6 +50,7 @@ class ExportStage(Stage):
             "state": options.state,
             "with_depth": options.with_depth,
             "keep_original_views": options.keep_original_views,
+            **({"with_background": True} if options.with_background else {}),  # absent when off: keys unchanged
             "repo_id": default_repo_id(recipe, options),
             "recipe": recipe.digest(),
         }
@@ -71,7 +72,7 @@ class ExportStage(Stage):
         with_state = options.state != "none"
         features = dataset_features(
             recipe.export.num_points, image_shape, recipe.export.camera_key, with_state,
-            options.with_depth, options.keep_original_views,
+            options.with_depth, options.keep_original_views, options.with_background,
         )
         root = ctx.output / DATASET_DIR
         repo_id = default_repo_id(recipe, options)
@@ -117,6 +118,10 @@ class ExportStage(Stage):
                                 frame["observation.state"] = state
                             if options.with_depth:
                                 frame[f"{image_key}_depth"] = views.depth_mm(cloud_index)[:, :, None]
+                            if options.with_background:
+                                if not views.has_background:
+                                    raise StageError(f"{episode}: the canonical views hold no CER-free view; re-run canonicalize with --with-background")
+                                frame[f"{image_key}{BACKGROUND_SUFFIX}"] = views.background(cloud_index)
                             if options.keep_original_views:
                                 frame[f"original.images.{recipe.export.camera_key}"] = read_color(
                                     Path(frames["color_path"][frame_row]), frame_number
