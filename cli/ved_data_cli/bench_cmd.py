@@ -1,4 +1,4 @@
-"""`ved-data bench hands|retarget|real|canonical|loader|pipeline|jobs|augment`: print benchmark figures (and JSON with --json)."""
+"""`ved-data bench hands|retarget|real|canonical|loader|pipeline|jobs|augment|efr`: print benchmark figures (and JSON with --json)."""
 
 from __future__ import annotations
 
@@ -143,6 +143,32 @@ def augment(
     from ved_data.bench.augment import bench_augment_cli
 
     _show("bench augment", bench_augment_cli(dataset, samples, EXAMPLE_RAW), as_json)
+
+
+@bench_app.command("efr")
+def efr(
+    train_episodes: int = typer.Option(24, help="Generated training episodes (47 frames each)."),
+    val_episodes: int = typer.Option(8, help="Held-out episodes the EFR and the validation error are measured on."),
+    steps: int = typer.Option(1000, help="Training steps of each of the two policies."),
+    batch_size: int = typer.Option(32),
+    pairs: int = typer.Option(20, help="Cue-conflict observations per phase pair (paper N = 20)."),
+    seed: int = typer.Option(0),
+    as_json: bool = JsonOpt,
+) -> None:
+    """EFR per phase pair and validation action error of ved_pointnet trained with and without augmentation."""
+    from ved_data.bench.efr import EfrBenchConfig, bench_efr
+
+    config = EfrBenchConfig(train_episodes=train_episodes, val_episodes=val_episodes, steps=steps, batch_size=batch_size, pairs=pairs, seed=seed)
+    figures = bench_efr(config)
+    table = Table(title="bench efr · EFR per phase pair (task phase > CER phase)")
+    for column in ("pair", "N", "EFR no aug", "EFR aug"):
+        table.add_column(column, justify="left" if column == "pair" else "right")
+    for pair, value in figures["efr_no_aug"].items():
+        table.add_row(pair, str(figures["efr_n_no_aug"][pair]), f"{value:.2f}", f"{figures['efr_aug'].get(pair, float('nan')):.2f}")
+    out.print(table)
+    _show("bench efr", {k: v for k, v in figures.items() if not isinstance(v, dict)}, False)
+    if as_json:
+        print(json.dumps(figures, default=str))
 
 
 def register(app: typer.Typer) -> None:

@@ -1,0 +1,123 @@
+"""`ved-data bench efr`: the method's cue-conflict finding in miniature, with the reference point-cloud policy.
+
+A generated pick-and-place task (`ved_data.bench.efr_task`) in which the CER's configuration
+predicts task progress; `ved_pointnet` trained twice through lerobot's training loop
+(`ved_data.policy.train`), with configuration-decorrelation augmentation (p = 0.5, the paper's
+settings) and without (p = 0), same seed, steps, batches and data otherwise; then, on held-out
+episodes, the Embodiment-Following Rate per phase pair (`ved_data.diagnose.run_diagnostic`, through
+lerobot's factory and processors) and the validation action error d(â, a) on unconflicted frames.
+The paper expects augmentation to lower the EFR where the configuration is a shortcut
+(approach / transport) without costing accuracy on seen configurations.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ved_data.bench.efr_task import EfrTaskConfig, write_task_dataset
+
+logger = logging.getLogger(__name__)
+
+TRAIN_REPO, VAL_REPO = "local/efr_task_train", "local/efr_task_val"
+VAL_SEED_OFFSET = 1000  # held-out episodes come from another generator stream
+HEADLINE_PAIRS = ((0, 2), (2, 0))  # approach / transport, both directions
+
+
+@dataclass(frozen=True)
+class EfrBenchConfig:
+    """Size of the bench (defaults finish in minutes on a laptop CPU)."""
+
+    train_episodes: int = 24
+    val_episodes: int = 8
+    steps: int = 1000
+    batch_size: int = 32
+    seed: int = 0
+    augment_p: float = 0.5
+    pairs: int = 20
+    num_points: int = 3072
+    max_points: int = 512
+    point_hidden_dims: tuple[int, ...] = (32, 64, 128)
+    head_hidden_dim: int = 128
+
+
+def _train(config: EfrBenchConfig, dataset: Path, output: Path, p: float) -> float:
+    """Train ved_pointnet with augmentation probability p in a fresh process; wall seconds."""
+    dims = ",".join(str(d) for d in config.point_hidden_dims)
+    command = [
+        sys.executable, "-m", "ved_data.policy.train", f"--augment.p={p}", f"--augment.seed={config.seed}",
+        "--policy.type=ved_pointnet", f"--dataset.repo_id={TRAIN_REPO}", f"--dataset.root={dataset}",
+        "--policy.push_to_hub=false", "--policy.device=cpu", f"--policy.max_points={config.max_points}",
+        f"--policy.point_hidden_dims=[{dims}]", f"--policy.head_hidden_dim={config.head_hidden_dim}",
+        f"--steps={config.steps}", f"--batch_size={config.batch_size}", "--num_workers=0",
+        f"--save_freq={config.steps}", f"--log_freq={max(config.steps // 10, 1)}", "--wandb.enable=false",
+        f"--seed={config.seed}", f"--output_dir={output}",
+    ]
+    start = time.perf_counter()
+    done = subprocess.run(command, capture_output=True, text=True)
+    seconds = time.perf_counter() - start
+    if done.returncode != 0:
+        raise RuntimeError(f"training (p={p}) failed:\n{done.stderr[-3000:]}")
+    return seconds
+
+
+def validation_action_error(model: Path, dataset: Path) -> float:
+    """Mean d(â, a) (m, the diagnostic's distance) over every frame of `dataset`, unconflicted."""
+    from ved_data.augment.config import load_dataset_geometry
+    from ved_data.diagnose.conflict import observation
+    from ved_data.diagnose.metrics import action_distance
+    from ved_data.diagnose.policies import LeRobotPolicy, first_action
+    from ved_data.export.frame_table import load_frame_table
+
+    policy = LeRobotPolicy(model)
+    table = load_frame_table(dataset, VAL_REPO)
+    geometry = load_dataset_geometry(dataset)
+    predicted = np.stack([first_action(policy(observation(table, row, row, geometry))) for row in range(len(table))])
+    return float(np.mean(action_distance(predicted, table.actions)))
+
+
+def _efr_by_pair(report: dict[str, Any]) -> tuple[dict[str, float], dict[str, int]]:
+    name = lambda p: f"{p['phase_i_name']}>{p['phase_j_name']}"  # noqa: E731
+    return {name(p): p["efr"] for p in report["pairs"]}, {name(p): p["n"] for p in report["pairs"]}
+
+
+def bench_efr(config: EfrBenchConfig | None = None, workdir: Path | None = None) -> dict[str, Any]:
+    """Figures of the bench (see the module docstring), JSON-ready."""
+    from ved_data.diagnose import DiagnosticConfig, run_diagnostic
+    from ved_data.retarget.phases import Phase
+
+    config = config or EfrBenchConfig()
+    with tempfile.TemporaryDirectory(prefix="ved-efr-") as tmp:
+        work = Path(workdir) if workdir is not None else Path(tmp)
+        train_root, val_root = work / "train", work / "val"
+        logger.info("generating %d training and %d held-out episodes", config.train_episodes, config.val_episodes)
+        write_task_dataset(train_root, TRAIN_REPO, EfrTaskConfig(config.train_episodes, config.seed, config.num_points))
+        write_task_dataset(val_root, VAL_REPO, EfrTaskConfig(config.val_episodes, config.seed + VAL_SEED_OFFSET, config.num_points))
+        figures: dict[str, Any] = {}
+        for tag, p in (("no_aug", 0.0), ("aug", config.augment_p)):
+            logger.info("training ved_pointnet %s (p=%.2f, %d steps)", tag, p, config.steps)
+            output = work / f"run_{tag}"
+            figures[f"train_seconds_{tag}"] = _train(config, train_root, output, p)
+            model = output / "checkpoints" / "last" / "pretrained_model"
+            report = run_diagnostic(val_root, str(model), DiagnosticConfig(n_pairs=config.pairs, seed=config.seed, rgb="none"), VAL_REPO)
+            figures[f"efr_{tag}"], figures[f"efr_n_{tag}"] = _efr_by_pair(report)
+            figures[f"efr_overall_{tag}"] = report["efr_overall"]
+            figures[f"val_action_error_{tag}"] = validation_action_error(model, val_root)
+        for i, j in HEADLINE_PAIRS:
+            key = f"{Phase(i).name.lower()}>{Phase(j).name.lower()}"
+            if key in figures["efr_aug"] and key in figures["efr_no_aug"]:
+                figures[f"efr_drop_{key}"] = figures["efr_no_aug"][key] - figures["efr_aug"][key]
+        figures["val_action_error_ratio_aug_over_no_aug"] = figures["val_action_error_aug"] / figures["val_action_error_no_aug"]
+        figures["config"] = asdict(config)
+        figures["machine"] = f"{platform.machine()}, {os.cpu_count()} CPU cores ({platform.processor() or platform.platform()}), CPU training"
+    return figures
