@@ -63,11 +63,14 @@ def _train(config: EfrBenchConfig, dataset: Path, output: Path, p: float) -> flo
         f"--save_freq={config.steps}", f"--log_freq={max(config.steps // 10, 1)}", "--wandb.enable=false",
         f"--seed={config.seed}", f"--output_dir={output}",
     ]
+    log = output.with_suffix(".log")  # lerobot's own progress and loss lines, to follow a long run
+    logger.info("lerobot-train output: %s", log)
     start = time.perf_counter()
-    done = subprocess.run(command, capture_output=True, text=True)
+    with open(log, "w") as stream:
+        done = subprocess.run(command, stdout=stream, stderr=subprocess.STDOUT, text=True)
     seconds = time.perf_counter() - start
     if done.returncode != 0:
-        raise RuntimeError(f"training (p={p}) failed:\n{done.stderr[-3000:]}")
+        raise RuntimeError(f"training (p={p}) failed; last lines of {log}:\n{log.read_text()[-3000:]}")
     return seconds
 
 
