@@ -220,3 +220,32 @@ def test_with_background_lets_the_wrapper_redraw_the_cer_at_the_perturbed_pose_o
         assert original[only_t].mean() < background[only_t].mean() - 20
         checked += 1
     assert checked >= 2
+
+
+# --------------------------------------------------------------------------- (d) the bench's generated task
+
+
+def test_efr_task_is_a_ved_data_dataset_whose_cer_configuration_tracks_progress(tmp_path: Path) -> None:
+    from ved_data.bench.efr_task import CLOSED_WIDTH_M, OPEN_WIDTH_M, EfrTaskConfig, write_task_dataset
+    from ved_data.export.frame_table import load_frame_table
+    from ved_data.export.lerobot_features import LABEL_CER, LABEL_SCENE
+
+    root = write_task_dataset(tmp_path / "task", "local/efr_task", EfrTaskConfig(episodes=2, seed=3, num_points=3072))
+    table = load_frame_table(root, "local/efr_task")
+    geometry = load_dataset_geometry(root)  # what augmentation and the diagnostic read
+    assert geometry.design == "gripper" and geometry.num_points == 3072
+    for episode in (0, 1):
+        rows = table.episode_rows(episode)
+        phase = table.phase[rows]
+        assert (np.diff(phase) >= 0).all() and set(phase.tolist()) == {0, 1, 2, 3, 4}
+        assert np.array_equal(table.eligible[rows], np.isin(phase, (0, 4)))
+        np.testing.assert_allclose(table.actions[rows[:-1]], table.states[rows[1:]], atol=1e-6)  # a_t = s_{t+1}
+        width = table.cer_width[rows]
+        assert np.allclose(width[phase == 0], OPEN_WIDTH_M) and np.allclose(width[phase == 2], CLOSED_WIDTH_M)
+        for row in rows[phase == 2]:  # in transport the cube travels between the fingers
+            cube = table.clouds[row, table.labels[row] == LABEL_SCENE, :3]
+            cube = cube[cube[:, 2] < 0.99]  # above the table plane
+            assert np.linalg.norm(cube.mean(axis=0) - table.cer_pose[row, :3]) < 0.01
+        cer = table.clouds[rows[0], table.labels[rows[0]] == LABEL_CER, :3]
+        expected = cer_points(pose_from_cer(table.cer_pose[rows[0]]), float(table.cer_width[rows[0]]), "gripper")
+        np.testing.assert_allclose(cer, expected, atol=1e-6)
