@@ -49,6 +49,7 @@ class EfrBenchConfig:
     max_points: int = 512
     point_hidden_dims: tuple[int, ...] = (32, 64, 128)
     head_hidden_dim: int = 128
+    torch_threads: int = 1  # the model is tiny: more threads mostly spin, and the two runs must compare
 
 
 def _train(config: EfrBenchConfig, dataset: Path, output: Path, p: float) -> float:
@@ -67,11 +68,18 @@ def _train(config: EfrBenchConfig, dataset: Path, output: Path, p: float) -> flo
     logger.info("lerobot-train output: %s", log)
     start = time.perf_counter()
     with open(log, "w") as stream:
-        done = subprocess.run(command, stdout=stream, stderr=subprocess.STDOUT, text=True)
+        done = subprocess.run(command, stdout=stream, stderr=subprocess.STDOUT, text=True, env=_training_env(config))
     seconds = time.perf_counter() - start
     if done.returncode != 0:
         raise RuntimeError(f"training (p={p}) failed; last lines of {log}:\n{log.read_text()[-3000:]}")
     return seconds
+
+
+def _training_env(config: EfrBenchConfig) -> dict[str, str]:
+    """The environment of a training process: `torch_threads` intra-op threads (OMP_NUM_THREADS) unless set."""
+    env = dict(os.environ)
+    env.setdefault("OMP_NUM_THREADS", str(config.torch_threads))
+    return env
 
 
 def validation_action_error(model: Path, dataset: Path) -> float:
