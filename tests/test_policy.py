@@ -249,3 +249,15 @@ def test_efr_task_is_a_ved_data_dataset_whose_cer_configuration_tracks_progress(
         cer = table.clouds[rows[0], table.labels[rows[0]] == LABEL_CER, :3]
         expected = cer_points(pose_from_cer(table.cer_pose[rows[0]]), float(table.cer_width[rows[0]]), "gripper")
         np.testing.assert_allclose(cer, expected, atol=1e-6)
+
+
+def test_efr_task_tap_variant_keeps_the_cube_and_shows_progress_by_colour_only() -> None:
+    from ved_data.bench.efr_task import episode_trajectory
+    from ved_data.retarget.phases import Phase
+
+    carry, tap = (episode_trajectory(np.random.default_rng(5), variant) for variant in ("carry", "tap"))
+    np.testing.assert_array_equal(carry["T"], tap["T"])  # same gripper motion, same configuration cue
+    assert np.ptp(tap["cube"], axis=0).max() == 0 and np.ptp(carry["cube"], axis=0).max() > 0.05
+    np.testing.assert_array_equal(tap["touched"], tap["phase"] >= Phase.TRANSPORT)
+    with pytest.raises(ValueError, match="variant"):
+        episode_trajectory(np.random.default_rng(5), "push")

@@ -49,6 +49,7 @@ class EfrBenchConfig:
     max_points: int = 512
     point_hidden_dims: tuple[int, ...] = (32, 64, 128)
     head_hidden_dim: int = 128
+    task_variant: str = "carry"  # see EfrTaskConfig.variant
     torch_threads: int = 1  # the model is tiny: more threads mostly spin, and the two runs must compare
 
 
@@ -112,8 +113,8 @@ def bench_efr(config: EfrBenchConfig | None = None, workdir: Path | None = None)
         work = Path(workdir) if workdir is not None else Path(tmp)
         train_root, val_root = work / "train", work / "val"
         logger.info("generating %d training and %d held-out episodes", config.train_episodes, config.val_episodes)
-        write_task_dataset(train_root, TRAIN_REPO, EfrTaskConfig(config.train_episodes, config.seed, config.num_points))
-        write_task_dataset(val_root, VAL_REPO, EfrTaskConfig(config.val_episodes, config.seed + VAL_SEED_OFFSET, config.num_points))
+        write_task_dataset(train_root, TRAIN_REPO, EfrTaskConfig(config.train_episodes, config.seed, config.num_points, config.task_variant))
+        write_task_dataset(val_root, VAL_REPO, EfrTaskConfig(config.val_episodes, config.seed + VAL_SEED_OFFSET, config.num_points, config.task_variant))
         figures: dict[str, Any] = {}
         for tag, p in (("no_aug", 0.0), ("aug", config.augment_p)):
             logger.info("training ved_pointnet %s (p=%.2f, %d steps)", tag, p, config.steps)

@@ -47,6 +47,8 @@ HOVER_M = 0.08  # pre-grasp height of the grasp point above the cube centre
 PHASE_FRAMES = (14, 5, 14, 4, 10)
 POSITION_NOISE_M = 0.001  # per-frame sensor noise on the scene points
 TILT_MAX_DEG = 6.0
+CUBE_RGB, TAPPED_RGB = (0.8, 0.1, 0.1), (0.85, 0.45, 0.1)
+VARIANTS = ("carry", "tap")
 
 
 @dataclass(frozen=True)
@@ -56,6 +58,10 @@ class EfrTaskConfig:
     episodes: int = 24
     seed: int = 0
     num_points: int = 3072
+    variant: str = "carry"
+    """"carry": the cube travels with the gripper (the scene shows progress plainly). "tap": the gripper
+    closes on the cube and goes to the goal patch without it; only the cube's colour (red, then
+    orange once touched) shows progress in the scene, while the CER's width and yaw show it plainly."""
 
 
 def _yaw(angle: np.ndarray) -> np.ndarray:
@@ -91,8 +97,10 @@ def _cube_template() -> np.ndarray:
     return grid[on_surface]
 
 
-def episode_trajectory(rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """Per-frame CER poses (T, 4, 4), widths (T,), phases (T,), cube centres (T, 3) and the goal (3,)."""
+def episode_trajectory(rng: np.random.Generator, variant: str = "carry") -> dict[str, np.ndarray]:
+    """Per-frame CER poses (T, 4, 4), widths (T,), phases (T,), cube centres (T, 3), `touched` (T,) and the goal (3,)."""
+    if variant not in VARIANTS:
+        raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
     cube_z = TABLE_DEPTH_M - CUBE_SIDE_M / 2
     cube = np.array([rng.uniform(-0.15, 0.0), rng.uniform(-0.15, 0.05), cube_z])
     goal = np.array([rng.uniform(0.05, 0.18), rng.uniform(-0.15, 0.05), cube_z])
@@ -114,6 +122,9 @@ def episode_trajectory(rng: np.random.Generator) -> dict[str, np.ndarray]:
     carried = (phase == Phase.TRANSPORT) | ((phase == Phase.GRASP) & (np.arange(len(phase)) == n_a + n_g - 1))
     cube_at = np.where(phase[:, None] <= Phase.GRASP, cube, goal)
     cube_at[carried] = positions[carried]
+    touched = phase >= Phase.TRANSPORT
+    if variant == "tap":
+        cube_at[:] = cube
     # A hand is never exactly level: a slow wobble of a few degrees about the camera's x and y axes.
     # (It also keeps every rotation component's variance above zero for lerobot's mean/std normalization.)
     frames = np.arange(len(phase))
@@ -122,7 +133,7 @@ def episode_trajectory(rng: np.random.Generator) -> dict[str, np.ndarray]:
         amplitude, period, offset = np.deg2rad(rng.uniform(2, TILT_MAX_DEG)), rng.uniform(20, 40), rng.uniform(0, 2 * np.pi)
         wobble[:, axis] = amplitude * np.sin(2 * np.pi * frames / period + offset)
     rotations = _yaw(yaw) @ axis_angle_to_matrix(wobble)
-    return {"T": make_pose(rotations, positions), "width": width, "phase": phase, "cube": cube_at, "goal": goal}
+    return {"T": make_pose(rotations, positions), "width": width, "phase": phase, "cube": cube_at, "touched": touched, "goal": goal}
 
 
 def write_task_dataset(root: Path, repo_id: str, config: EfrTaskConfig) -> Path:
@@ -156,14 +167,16 @@ def _add_episodes(dataset, config: EfrTaskConfig) -> int:
     rng = np.random.default_rng(config.seed)
     index = 0
     for _ in range(config.episodes):
-        episode = episode_trajectory(rng)
+        episode = episode_trajectory(rng, config.variant)
         T, width = episode["T"], episode["width"]
         states = pose_to_action(T, width).astype(np.float32)
         actions = np.concatenate([states[1:], states[-1:]], axis=0)
         goal = episode["goal"]
         on_goal = (np.abs(table_xyz[:, 0] - goal[0]) < GOAL_HALF_M) & (np.abs(table_xyz[:, 1] - goal[1]) < GOAL_HALF_M)
-        colours = np.concatenate([np.where(on_goal[:, None], [0.1, 0.7, 0.2], table_rgb), np.tile([0.8, 0.1, 0.1], (len(cube_template), 1))])
+        table_colours = np.where(on_goal[:, None], [0.1, 0.7, 0.2], table_rgb)
         for t in range(len(T)):
+            tapped = config.variant == "tap" and episode["touched"][t]
+            colours = np.concatenate([table_colours, np.tile(TAPPED_RGB if tapped else CUBE_RGB, (len(cube_template), 1))])
             scene = np.concatenate([table_xyz, cube_template + episode["cube"][t]])
             scene = scene + rng.normal(0, POSITION_NOISE_M, size=scene.shape)
             cer = cer_points(T[t], float(width[t]), "gripper")
