@@ -153,12 +153,13 @@ def efr(
     batch_size: int = typer.Option(32),
     pairs: int = typer.Option(20, help="Cue-conflict observations per phase pair (paper N = 20)."),
     seed: int = typer.Option(0),
+    variant: str = typer.Option("carry", "--variant", help="Generated task: carry (the cube travels with the gripper) | tap (only the cube's colour shows progress)."),
     as_json: bool = JsonOpt,
 ) -> None:
     """EFR per phase pair and validation action error of ved_pointnet trained with and without augmentation."""
     from ved_data.bench.efr import EfrBenchConfig, bench_efr
 
-    config = EfrBenchConfig(train_episodes=train_episodes, val_episodes=val_episodes, steps=steps, batch_size=batch_size, pairs=pairs, seed=seed)
+    config = EfrBenchConfig(train_episodes=train_episodes, val_episodes=val_episodes, steps=steps, batch_size=batch_size, pairs=pairs, seed=seed, task_variant=variant)
     figures = bench_efr(config)
     table = Table(title="bench efr · EFR per phase pair (task phase > CER phase)")
     for column in ("pair", "N", "EFR no aug", "EFR aug"):
