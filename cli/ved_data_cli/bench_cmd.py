@@ -1,4 +1,4 @@
-"""`ved-data bench hands|retarget|real|canonical|loader|pipeline|jobs|augment|deploy|readers`: print benchmark figures (and JSON with --json)."""
+"""`ved-data bench hands|retarget|real|canonical|loader|pipeline|jobs|augment|deploy|readers|efr`: print benchmark figures (and JSON with --json)."""
 
 from __future__ import annotations
 
@@ -170,6 +170,33 @@ def deploy(
     from ved_data.bench.deploy import DESK_FRAME_DIR, bench_deploy
 
     _show("bench deploy", bench_deploy(repeats, frame or DESK_FRAME_DIR), as_json)
+
+
+@bench_app.command("efr")
+def efr(
+    train_episodes: int = typer.Option(24, help="Generated training episodes (47 frames each)."),
+    val_episodes: int = typer.Option(8, help="Held-out episodes the EFR and the validation error are measured on."),
+    steps: int = typer.Option(1000, help="Training steps of each of the two policies."),
+    batch_size: int = typer.Option(32),
+    pairs: int = typer.Option(20, help="Cue-conflict observations per phase pair (paper N = 20)."),
+    seed: int = typer.Option(0),
+    variant: str = typer.Option("carry", "--variant", help="Generated task: carry (the cube travels with the gripper) | tap (only the cube's colour shows progress)."),
+    as_json: bool = JsonOpt,
+) -> None:
+    """EFR per phase pair and validation action error of ved_pointnet trained with and without augmentation."""
+    from ved_data.bench.efr import EfrBenchConfig, bench_efr
+
+    config = EfrBenchConfig(train_episodes=train_episodes, val_episodes=val_episodes, steps=steps, batch_size=batch_size, pairs=pairs, seed=seed, task_variant=variant)
+    figures = bench_efr(config)
+    table = Table(title="bench efr · EFR per phase pair (task phase > CER phase)")
+    for column in ("pair", "N", "EFR no aug", "EFR aug"):
+        table.add_column(column, justify="left" if column == "pair" else "right")
+    for pair, value in figures["efr_no_aug"].items():
+        table.add_row(pair, str(figures["efr_n_no_aug"][pair]), f"{value:.2f}", f"{figures['efr_aug'].get(pair, float('nan')):.2f}")
+    out.print(table)
+    _show("bench efr", {k: v for k, v in figures.items() if not isinstance(v, dict)}, False)
+    if as_json:
+        print(json.dumps(figures, default=str))
 
 
 def register(app: typer.Typer) -> None:

@@ -107,6 +107,8 @@ class CanonicalStage(Stage):
             "workspace": [list(recipe.workspace.min), list(recipe.workspace.max)],
             "gripper": recipe.gripper.model_dump(mode="json"),
             "with_depth": options.with_depth,
+            # Only when asked for, so that the cache keys of runs without it stay what they were.
+            **({"with_background": True} if options.with_background else {}),
         }
 
     def run(self, ctx: StageContext) -> None:
@@ -147,7 +149,7 @@ class CanonicalStage(Stage):
         written = 0
         mask_stream = artifacts.iter_masks(masks_path)
         with artifacts.CloudWriter(ctx.output / artifacts.CLOUDS_FILE) as clouds, \
-                artifacts.ViewWriter(ctx.output / artifacts.VIEWS_FILE, meta.depth_scale, options.with_depth) as views:
+                artifacts.ViewWriter(ctx.output / artifacts.VIEWS_FILE, meta.depth_scale, options.with_depth, options.with_background) as views:
             for row, frame_mask in enumerate(mask_stream):
                 if row not in kept_set:
                     continue
@@ -163,7 +165,8 @@ class CanonicalStage(Stage):
                 if options.with_depth:
                     depth_view_mm, raw_depth_mm = artifacts.depth_to_mm(frame.view_depth), artifacts.depth_to_mm(depth)
                 views.add(frame_number, Path(frames["color_path"][row]), Path(frames["depth_path"][row]),
-                          frame.view, color, depth_view_mm, raw_depth_mm)
+                          frame.view, color, depth_view_mm, raw_depth_mm,
+                          frame.cer_free_view if options.with_background else None)
                 ctx.count("scene_points_total", frame.scene_points)
                 written += 1
         if written != len(kept):

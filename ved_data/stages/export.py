@@ -19,7 +19,7 @@ import numpy as np
 from ved_data import artifacts
 from ved_data.capture import CaptureMeta, read_color
 from ved_data.errors import StageError
-from ved_data.export.lerobot_features import dataset_features, observation_features, pack_cloud
+from ved_data.export.lerobot_features import BACKGROUND_SUFFIX, dataset_features, observation_features, pack_cloud
 from ved_data.export.writer import PROVENANCE_FILE, frame_targets, lerobot_dataset_writer, sort_stats_keys, write_provenance
 from ved_data.recipe import Recipe
 from ved_data.stages.base import RunOptions, Stage, StageContext
@@ -52,6 +52,7 @@ class ExportStage(Stage):
             "state": options.state,
             "with_depth": options.with_depth,
             "keep_original_views": options.keep_original_views,
+            **({"with_background": True} if options.with_background else {}),  # absent when off: keys unchanged
             "repo_id": default_repo_id(recipe, options),
             "recipe": recipe.digest(),
         }
@@ -71,7 +72,7 @@ class ExportStage(Stage):
         with_state = options.state != "none"
         features = dataset_features(
             recipe.export.num_points, image_shape, recipe.export.camera_key, with_state,
-            options.with_depth, options.keep_original_views,
+            options.with_depth, options.keep_original_views, options.with_background,
         )
         root = ctx.output / DATASET_DIR
         repo_id = default_repo_id(recipe, options)
@@ -106,6 +107,11 @@ class ExportStage(Stage):
                         )
                         frame.update(frame_targets(actions["action_cam"][frame_row], actions["phase"][frame_row],
                                                    actions["recovery_eligible"][frame_row], recipe.task.description))
+                        if options.with_background:
+                            if not views.has_background:
+                                raise StageError(f"{episode}: the canonical views hold no CER-free view; "
+                                                 "re-run canonicalize with --with-background")
+                            frame[f"observation.images.{recipe.export.camera_key}{BACKGROUND_SUFFIX}"] = views.background(cloud_index)
                         if options.keep_original_views:
                             frame[f"original.images.{recipe.export.camera_key}"] = read_color(
                                 Path(frames["color_path"][frame_row]), frame_number
