@@ -46,13 +46,16 @@ class FrameSettings:
 @dataclass(frozen=True)
 class CanonicalFrame:
     """points (M, 6) float32 xyz + rgb (scene rows, then the CER's), labels (M,) uint8, the
-    canonical view (H, W, 3) uint8 and, with `with_depth`, the canonical depth (H, W) float32 m."""
+    canonical view (H, W, 3) uint8 and, with `with_depth`, the canonical depth (H, W) float32 m.
+    `cer_free_view` is the view before the CER is drawn (what `--with-background` exports, so that
+    on-the-fly augmentation can draw a moved CER on it)."""
 
     points: np.ndarray
     labels: np.ndarray
     view: np.ndarray
     view_depth: np.ndarray | None
     scene_points: int
+    cer_free_view: np.ndarray
 
 
 def canonicalize_frame(
@@ -87,6 +90,7 @@ def canonicalize_frame(
         view = fill_embodiment(color, mask, background, seen)
     else:
         view = color
+    cer_free_view = view
     cer = None
     if settings.add_cer:
         if pose is None or width is None:
@@ -98,7 +102,7 @@ def canonicalize_frame(
     view_depth = None
     if settings.with_depth:
         view_depth = canonical_depth(depth_m, mask, background_depth, cer, intrinsics, settings.voxel_size)
-    return CanonicalFrame(*_cloud_with_cer(xyz, rgb, cer), view, view_depth, len(xyz))
+    return CanonicalFrame(*_cloud_with_cer(xyz, rgb, cer), view, view_depth, len(xyz), cer_free_view)
 
 
 def _cloud_with_cer(xyz: np.ndarray, rgb: np.ndarray, cer: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:

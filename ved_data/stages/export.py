@@ -20,7 +20,7 @@ import numpy as np
 from ved_data import artifacts
 from ved_data.capture import CaptureMeta, read_color
 from ved_data.errors import StageError
-from ved_data.export.lerobot_features import dataset_features, observation_features, pack_cloud
+from ved_data.export.lerobot_features import BACKGROUND_SUFFIX, dataset_features, observation_features, pack_cloud
 from ved_data.export.prefetch import prefetched
 from ved_data.export.writer import (PROVENANCE_FILE, VIDEO_ENCODER, frame_targets, lerobot_dataset_writer, sort_stats_keys,
                                     write_provenance)
@@ -55,6 +55,7 @@ class ExportStage(Stage):
             "state": options.state,
             "with_depth": options.with_depth,
             "keep_original_views": options.keep_original_views,
+            **({"with_background": True} if options.with_background else {}),  # absent when off: keys unchanged
             "repo_id": default_repo_id(recipe, options),
             "recipe": recipe.digest(),
             "video_encoder": VIDEO_ENCODER,
@@ -75,7 +76,7 @@ class ExportStage(Stage):
         with_state = options.state != "none"
         features = dataset_features(
             recipe.export.num_points, image_shape, recipe.export.camera_key, with_state,
-            options.with_depth, options.keep_original_views,
+            options.with_depth, options.keep_original_views, options.with_background,
         )
         root = ctx.output / DATASET_DIR
         repo_id = default_repo_id(recipe, options)
@@ -108,6 +109,11 @@ class ExportStage(Stage):
                         )
                         frame.update(frame_targets(actions["action_cam"][frame_row], actions["phase"][frame_row],
                                                    actions["recovery_eligible"][frame_row], recipe.task.description))
+                        if options.with_background:
+                            if not views.has_background:
+                                raise StageError(f"{episode}: the canonical views hold no CER-free view; "
+                                                 "re-run canonicalize with --with-background")
+                            frame[f"observation.images.{recipe.export.camera_key}{BACKGROUND_SUFFIX}"] = images["background"]
                         if options.keep_original_views:
                             frame[f"original.images.{recipe.export.camera_key}"] = images["original"]
                         dataset.add_frame(frame)
@@ -137,7 +143,7 @@ class ExportStage(Stage):
 
 def frame_images(views: artifacts.ViewSequence, frames: dict, cloud_of_row: dict[int, int], camera_key: str,
                  options: RunOptions) -> Callable[[int], dict[str, np.ndarray]]:
-    """`images_of(frame_row)`: that frame's canonical view (and depth view, original frame when asked).
+    """`images_of(frame_row)`: that frame's canonical view (and depth, CER-free and original views when asked).
     Decoding is most of their cost, so the export computes them a few frames ahead on a thread
     (`prefetched`)."""
 
@@ -146,6 +152,8 @@ def frame_images(views: artifacts.ViewSequence, frames: dict, cloud_of_row: dict
         images = {"view": views[cloud_index]}
         if options.with_depth:
             images["depth_view_mm"] = views.depth_mm(cloud_index)
+        if options.with_background and views.has_background:
+            images["background"] = views.background(cloud_index)
         if options.keep_original_views:
             images["original"] = read_color(Path(frames["color_path"][frame_row]), int(frames["frame_index"][frame_row]))
         return images
