@@ -171,7 +171,7 @@ def _convert_into_workspace(ws: Workspace, source: Path, fmt: str, topics: dict[
                             ) -> tuple[Path, list[Path], list[EpisodeReport]]:
     """Convert `source`'s recordings into the workspace; (raw root, episode folders, failed episodes)."""
     from ved_data.pipeline import StageOutcome
-    from ved_data.pipeline import _record_failure as record_failure  # the same failure file a stage writes
+    from ved_data.pipeline import record_failure  # the same failure file a stage writes
     from ved_data.readers.convert import convert_input
 
     root = converted_root(ws, source, fmt)
