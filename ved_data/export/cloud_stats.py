@@ -16,7 +16,7 @@ split and merge work on them (tested in tests/test_export.py).
 from __future__ import annotations
 
 from contextlib import contextmanager
-from typing import Iterator
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -80,19 +80,23 @@ def cloud_feature_stats(points_flat: np.ndarray, labels: np.ndarray) -> dict[str
 
 
 @contextmanager
-def per_channel_cloud_stats() -> Iterator[None]:
-    """Within the block, lerobot's episode statistics treat the cloud features per channel."""
+def cloud_stats_override(cloud_stats_of: Callable[[dict], dict | None]) -> Iterator[None]:
+    """Within the block, lerobot's episode statistics take the cloud features' statistics from
+    `cloud_stats_of(episode_data)` (None: lerobot's own for that episode) and compute every other
+    feature as usual. The one place where ved-data wraps lerobot's `compute_episode_stats`."""
     from lerobot.datasets import dataset_writer
 
     original = dataset_writer.compute_episode_stats
+    cloud_keys = (CLOUD_KEY, LABEL_KEY)
 
     def compute_episode_stats(episode_data: dict, features: dict, *args, **kwargs) -> dict:
-        if CLOUD_KEY not in episode_data or LABEL_KEY not in episode_data:
+        cloud_stats = cloud_stats_of(episode_data)
+        if cloud_stats is None:
             return original(episode_data, features, *args, **kwargs)
-        rest = {k: v for k, v in episode_data.items() if k not in (CLOUD_KEY, LABEL_KEY)}
-        rest_features = {k: v for k, v in features.items() if k not in (CLOUD_KEY, LABEL_KEY)}
+        rest = {k: v for k, v in episode_data.items() if k not in cloud_keys}
+        rest_features = {k: v for k, v in features.items() if k not in cloud_keys}
         stats = original(rest, rest_features, *args, **kwargs)
-        stats.update(cloud_feature_stats(np.asarray(episode_data[CLOUD_KEY]), np.asarray(episode_data[LABEL_KEY])))
+        stats.update(cloud_stats)
         return stats
 
     dataset_writer.compute_episode_stats = compute_episode_stats
@@ -100,3 +104,14 @@ def per_channel_cloud_stats() -> Iterator[None]:
         yield
     finally:
         dataset_writer.compute_episode_stats = original
+
+
+def per_channel_cloud_stats():
+    """Within the block, lerobot's episode statistics treat in-memory cloud features per channel."""
+
+    def from_episode(episode_data: dict) -> dict | None:
+        if CLOUD_KEY not in episode_data or LABEL_KEY not in episode_data:
+            return None
+        return cloud_feature_stats(np.asarray(episode_data[CLOUD_KEY]), np.asarray(episode_data[LABEL_KEY]))
+
+    return cloud_stats_override(from_episode)

@@ -29,14 +29,13 @@ from __future__ import annotations
 import queue
 import shutil
 import tempfile
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 
 from ved_data.artifacts import RawRows
-from ved_data.export.cloud_stats import CLOUD_KEY, LABEL_KEY, CloudStats
+from ved_data.export.cloud_stats import CLOUD_KEY, LABEL_KEY, CloudStats, cloud_stats_override
 
 SPILLED_KEYS = (CLOUD_KEY, LABEL_KEY)
 ROWS_PER_GROUP = 64  # frames per parquet row group: ~25 MB of 16k-point clouds in memory at a time
@@ -192,8 +191,10 @@ def _bounded_writer_class():
                 stop = min(start + self._rows_per_group, self._spill.rows)
                 stats.update(spilled[CLOUD_KEY][start:stop], spilled[LABEL_KEY][start:stop])
             self._spilled = spilled
+            cloud_stats = stats.result()
             try:
-                with _episode_stats_with(stats.result()):
+                # The buffer's cloud columns hold row numbers: their statistics are the ones gathered above.
+                with cloud_stats_override(lambda _episode: cloud_stats):
                     super().save_episode()
             finally:
                 self._spilled = None
@@ -267,27 +268,6 @@ def _bounded_writer_class():
             return metadata
 
     return BoundedEpisodeWriter
-
-
-@contextmanager
-def _episode_stats_with(spilled_stats: dict[str, dict[str, np.ndarray]]) -> Iterator[None]:
-    """Within the block, lerobot's episode statistics skip the spilled columns (their buffer holds
-    row numbers) and take `spilled_stats` for them instead."""
-    from lerobot.datasets import dataset_writer
-
-    original = dataset_writer.compute_episode_stats
-
-    def compute_episode_stats(episode_data: dict, features: dict, *args: Any, **kwargs: Any) -> dict:
-        rest = {k: v for k, v in episode_data.items() if k not in SPILLED_KEYS}
-        stats = original(rest, {k: v for k, v in features.items() if k not in SPILLED_KEYS}, *args, **kwargs)
-        stats.update(spilled_stats)
-        return stats
-
-    dataset_writer.compute_episode_stats = compute_episode_stats
-    try:
-        yield
-    finally:
-        dataset_writer.compute_episode_stats = original
 
 
 def create_bounded_dataset(
