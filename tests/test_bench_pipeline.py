@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from conftest import write_raw_episode
-from ved_data.bench.pipeline import episode_cache_name, memory_growth, repeated_episode, stage_seconds
+from ved_data.bench.pipeline import episode_cache_name, looped_episode, memory_growth, repeated_episode, stage_seconds
 from ved_data.capture import discover_episodes, open_episode, validate_frames
 
 
@@ -24,6 +24,19 @@ def test_repeated_episode_is_a_valid_longer_episode_of_hard_links(tmp_path: Path
     assert episode.num_frames == 12
     assert episode.color_paths[7].stat().st_ino == (tmp_path / "raw" / "synth_000" / "color" / "000001.png").stat().st_ino
     assert (episode.read_color(7) == episode.read_color(1)).all()
+
+
+def test_looped_episode_plays_forward_and_back_without_a_jump(tmp_path: Path) -> None:
+    write_raw_episode(tmp_path / "raw" / "synth_000", n_frames=4)
+    root = looped_episode(tmp_path / "raw", 11, tmp_path / "long")
+    episode = open_episode(discover_episodes(root)[0])
+    validate_frames(episode)
+    assert episode.num_frames == 11
+    source = tmp_path / "raw" / "synth_000" / "color"
+    played = [next(i for i in range(4) if path.stat().st_ino == (source / f"{i:06d}.png").stat().st_ino)
+              for path in episode.color_paths]
+    assert played == [0, 1, 2, 3, 2, 1, 0, 1, 2, 3, 2]
+    assert episode.timestamps[-1] == 10 / episode.meta.fps
 
 
 def test_stage_seconds_sums_the_manifests(tmp_path: Path) -> None:

@@ -102,13 +102,17 @@ def pipeline(
     cache: Optional[Path] = typer.Option(None, help="Folder caching the rendered episodes (default ~/.cache/ved-data/bench-episodes)."),
     memory_repeats: list[int] = typer.Option([], "--memory-repeats", help="Also measure peak RSS on each episode played N times over (repeatable)."),
     raw: Optional[Path] = typer.Option(None, help="A raw root with one episode folder synth_000 to use instead of generated episodes."),
+    render_seconds: Optional[float] = typer.Option(
+        None, help="Render only this many seconds and play them forward and back to --seconds (rendering a 10-s "
+        "720p episode takes ~1 h here); default: render the whole episode."),
     as_json: bool = JsonOpt,
 ) -> None:
     """ingest + canonicalize end to end per resolution: per-stage ms/frame, frames/s, fixed cost, peak RSS, floor."""
     from ved_data.bench.pipeline import DEFAULT_CACHE, bench_pipeline
 
     sizes = [tuple(int(v) for v in r.lower().split("x")) for r in resolution]
-    figures = bench_pipeline(seconds, fps, sizes, cache or DEFAULT_CACHE, memory_repeats=tuple(memory_repeats), raw=raw)
+    figures = bench_pipeline(seconds, fps, sizes, cache or DEFAULT_CACHE, memory_repeats=tuple(memory_repeats), raw=raw,
+                             render_seconds=render_seconds)
     _show("bench pipeline", figures, as_json)
 
 

@@ -96,6 +96,28 @@ def repeated_episode(raw_root: Path, repeats: int, dest: Path) -> Path:
     return Path(dest)
 
 
+def looped_episode(raw_root: Path, n_frames: int, dest: Path) -> Path:
+    """A raw root whose one episode plays the episode of `raw_root` forward, back, forward, ... for
+    `n_frames` frames (frames hard-linked, timestamps continued): a long episode whose motion stays
+    continuous (no jump back to the first frame, which would make the hand tracker detect afresh),
+    made from a short render."""
+    source = Path(raw_root) / "synth_000"
+    meta = json.loads((source / "capture.json").read_text())
+    colors, depths = sorted((source / "color").iterdir()), sorted((source / "depth").iterdir())
+    count = len(colors)
+    cycle = list(range(count)) + list(range(count - 2, 0, -1)) if count > 2 else list(range(count))
+    episode = Path(dest) / "synth_000"
+    for sub in ("color", "depth"):
+        (episode / sub).mkdir(parents=True, exist_ok=True)
+    for frame in range(n_frames):
+        source_frame = cycle[frame % len(cycle)]
+        for path, sub in ((colors[source_frame], "color"), (depths[source_frame], "depth")):
+            os.link(path, episode / sub / f"{frame:06d}{path.suffix}")
+    meta["timestamps"] = [t / meta["fps"] for t in range(n_frames)]
+    (episode / "capture.json").write_text(json.dumps(meta))
+    return Path(dest)
+
+
 def stage_seconds(workspace: Path) -> dict[str, float]:
     """Seconds per stage, summed over the completed artifacts' manifests of a workspace."""
     totals: dict[str, float] = defaultdict(float)
@@ -221,12 +243,16 @@ def bench_pipeline(
     workdir: Path | None = None,
     memory_repeats: Sequence[int] = (),
     raw: Path | None = None,
+    render_seconds: float | None = None,
 ) -> dict[str, Any]:
     """Figures of every resolution; with `memory_repeats`, also the peak RSS of each resolution's
     episode played that many times over (memory must not grow with the episode's length).
-    With `raw` (a raw root holding one episode folder `synth_000`), that episode instead of generated ones."""
+    With `raw` (a raw root holding one episode folder `synth_000`), that episode instead of generated ones.
+    With `render_seconds` shorter than `seconds`, only that much is rendered and played forward and back."""
     n_frames = max(10, int(round(seconds * fps)))
-    figures: dict[str, Any] = {"seconds": n_frames / fps, "fps": fps, "jobs": 1, "episode_cache": str(cache)}
+    rendered_frames = n_frames if render_seconds is None else min(n_frames, max(10, int(round(render_seconds * fps))))
+    figures: dict[str, Any] = {"seconds": n_frames / fps, "fps": fps, "jobs": 1, "episode_cache": str(cache),
+                               "rendered_seconds": rendered_frames / fps}
     if raw is not None:
         from ved_data.capture import discover_episodes, open_episode
 
@@ -235,9 +261,11 @@ def bench_pipeline(
         n_frames, fps = episode.num_frames, episode.meta.fps
         figures.update({"seconds": n_frames / fps, "fps": fps, "raw": str(raw)})
     for width, height in resolutions:
-        raw_root = Path(raw) if raw is not None else generated_episode(cache, width, height, n_frames, fps, seed)
+        raw_root = Path(raw) if raw is not None else generated_episode(cache, width, height, rendered_frames, fps, seed)
         tmp = Path(tempfile.mkdtemp(dir=workdir, prefix="ved-bench-pipeline-"))
         try:
+            if raw is None and rendered_frames < n_frames:
+                raw_root = looped_episode(raw_root, n_frames, tmp / "looped")
             figures.update(bench_resolution(raw_root, tmp, width, height, n_frames))
             for repeats in memory_repeats:
                 figures.update(bench_memory(raw_root, repeats, tmp, width, height))

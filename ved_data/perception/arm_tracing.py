@@ -28,6 +28,10 @@ from ved_data.errors import VedError
 
 logger = logging.getLogger(__name__)
 
+#: `voxel_centroids` counts on the cell grid (instead of sorting the points' keys) while the grid
+#: holds at most this many cells per point: counting costs the grid's size, sorting N log N.
+GRID_CELLS_PER_POINT = 4
+
 
 @dataclass(frozen=True)
 class ArmTraceConfig:
@@ -139,10 +143,28 @@ def trace_arm(points: np.ndarray, wrist: np.ndarray, axis: np.ndarray,
 
 
 def voxel_centroids(points: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(V, 3)`` centroids and ``(V,)`` point counts of the occupied voxels, and ``(N,)`` each point's voxel."""
-    cells = np.floor((points - points.min(axis=0)) / voxel_m).astype(np.int64)
-    keys = cells[:, 0] | (cells[:, 1] << 21) | (cells[:, 2] << 42)
-    _, voxel_of_point, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    """``(V, 3)`` centroids and ``(V,)`` point counts of the occupied voxels, and ``(N,)`` each point's voxel.
+
+    Voxels are numbered in the order of their (z, y, x) cell. When the region's cell grid is small
+    next to the number of points (a frame's connected region: ~10^5-10^6 points in ~10^5 cells), the
+    voxels are counted on the grid (one `np.bincount`) instead of sorting every point's key; both give
+    the same numbering, centroids and counts."""
+    cells = points - points.min(axis=0)
+    cells /= voxel_m
+    np.floor(cells, out=cells)
+    cells = cells.astype(np.int64)
+    extent = cells.max(axis=0) + 1 if len(cells) else np.ones(3, dtype=np.int64)
+    grid_cells = int(np.prod(extent))
+    if grid_cells <= GRID_CELLS_PER_POINT * len(cells):
+        keys = (cells[:, 2] * extent[1] + cells[:, 1]) * extent[0] + cells[:, 0]
+        grid_counts = np.bincount(keys, minlength=grid_cells)
+        occupied = grid_counts > 0
+        voxel_of_cell = np.cumsum(occupied) - 1
+        voxel_of_point = voxel_of_cell[keys]
+        counts = grid_counts[occupied]
+    else:
+        keys = cells[:, 0] | (cells[:, 1] << 21) | (cells[:, 2] << 42)
+        _, voxel_of_point, counts = np.unique(keys, return_inverse=True, return_counts=True)
     sums = np.stack([np.bincount(voxel_of_point, weights=points[:, k], minlength=counts.size) for k in range(3)], axis=1)
     return sums / counts[:, None], counts.astype(np.float64), voxel_of_point
 

@@ -40,9 +40,8 @@ def bridge_depth_holes(depth_m: np.ndarray, max_gap_px: int, min_depth_m: float 
     # Distance of every pixel to its nearest valid pixel, with that pixel's label (one C pass).
     distance, labels = cv2.distanceTransformWithLabels(holes.astype(np.uint8), cv2.DIST_L2, 5,
                                                        labelType=cv2.DIST_LABEL_PIXEL)
-    valid_rows, valid_cols = np.nonzero(~holes)
-    # DIST_LABEL_PIXEL numbers the zero (valid) pixels 1..n in row-major order.
-    nearest_depth = np.concatenate([[0.0], depth[valid_rows, valid_cols]]).astype(np.float32)
+    # DIST_LABEL_PIXEL numbers the zero (valid) pixels 1..n in row-major order (boolean indexing's order).
+    nearest_depth = np.concatenate([[0.0], depth[~holes]]).astype(np.float32)
     bridged = holes & (distance <= max_gap_px)
     filled = np.where(holes, 0.0, depth).astype(np.float32)
     filled[bridged] = nearest_depth[labels[bridged]]

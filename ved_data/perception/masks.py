@@ -216,6 +216,23 @@ def forearm_axis(landmarks_cam: np.ndarray) -> np.ndarray | None:
     return direction / norm if norm > 1e-6 else None
 
 
+def _region_points(cols: np.ndarray, rows: np.ndarray, depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """``(N, 3)`` camera points of pixels (``lifting.backproject``'s arithmetic), laid out one
+    coordinate after the other in memory (a ``(3, N)`` array seen transposed).
+
+    The region connected to the hand often holds most of the frame (a hand on the table reaches
+    the table and everything touching it), and NumPy reduces an ``(N, 3)`` array over its points
+    several times slower when each point's three values lie together; every per-point pass here
+    (box tests, voxel keys, minima, sums) reads one coordinate at a time instead."""
+    fx, fy, cx, cy = K
+    z = np.asarray(depth, dtype=np.float64)
+    points = np.empty((3, z.shape[0]), dtype=np.float64)
+    np.multiply((cols.astype(np.float64) - cx) / fx, z, out=points[0])
+    np.multiply((rows.astype(np.float64) - cy) / fy, z, out=points[1])
+    points[2] = z
+    return points.T
+
+
 def _skeleton_distances(points: np.ndarray, starts: np.ndarray, ends: np.ndarray, reach: float
                         ) -> tuple[np.ndarray, np.ndarray]:
     """Distances of the points near the hand to every bone, in one pass.
@@ -228,7 +245,7 @@ def _skeleton_distances(points: np.ndarray, starts: np.ndarray, ends: np.ndarray
         return in_box, np.zeros((0, 0))
     low = np.minimum(starts, ends).min(axis=0) - reach
     high = np.maximum(starts, ends).max(axis=0) + reach
-    in_box = np.all((points >= low) & (points <= high), axis=1)
+    in_box = _in_box(points, low, high)
     p = points[in_box].astype(np.float32)
     starts32 = starts.astype(np.float32)
     axis = (ends - starts).astype(np.float32)
@@ -237,6 +254,15 @@ def _skeleton_distances(points: np.ndarray, starts: np.ndarray, ends: np.ndarray
     s = np.clip(np.einsum("nbk,bk->nb", rel, axis) / length_sq, 0.0, 1.0)
     rel -= s[..., None] * axis[None]
     return in_box, np.sqrt(np.einsum("nbk,nbk->nb", rel, rel))
+
+
+def _in_box(points: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """``(N,)`` bool: ``low <= point <= high`` on every axis (one column at a time: a frame's
+    connected region can hold every pixel, and a reduction over rows of three is slow)."""
+    inside = (points[:, 0] >= low[0]) & (points[:, 0] <= high[0])
+    for k in (1, 2):
+        inside &= (points[:, k] >= low[k]) & (points[:, k] <= high[k])
+    return inside
 
 
 def _within(in_box: np.ndarray, distances: np.ndarray, bounds: np.ndarray, bones: np.ndarray | None = None
@@ -302,7 +328,8 @@ def _in_grasp_zone(points: np.ndarray, landmarks_cam: np.ndarray, radius_m: floa
     centre = grasp_point(landmarks_cam)
     if centre is None:
         return np.zeros(points.shape[0], dtype=bool)
-    return np.sum((points - centre) ** 2, axis=1) <= radius_m ** 2
+    distance_sq = (points[:, 0] - centre[0]) ** 2 + (points[:, 1] - centre[1]) ** 2 + (points[:, 2] - centre[2]) ** 2
+    return distance_sq <= radius_m ** 2
 
 
 def _mixed_depth_pixels(depth: np.ndarray, step_m: float, size: int = 5) -> np.ndarray:
@@ -453,7 +480,7 @@ def _embodiment_mask(depth_m: np.ndarray, landmarks_px: np.ndarray, landmarks_ca
     # Everything depth-connected to the hand; only those pixels can be hand or arm.
     reachable = _flood(filled, valid, seeds, config.depth_step_m)
     rows, cols = np.nonzero(reachable)
-    points = backproject(np.stack([cols, rows], axis=1), filled[rows, cols], k)
+    points = _region_points(cols, rows, filled[rows, cols], k)
     starts, ends, bounds, radii, finger_bones = skeleton_segments(landmarks_cam, config.finger_bound_m,
                                                                   config.palm_bound_m)
     in_box, distances = _skeleton_distances(points, starts, ends, float(bounds.max()) if bounds.size else 0.0)
