@@ -3,8 +3,6 @@ with every video frame kept, and memory that does not grow with the episode."""
 
 from __future__ import annotations
 
-import threading
-import time
 import tracemalloc
 from pathlib import Path
 
@@ -14,7 +12,6 @@ import pytest
 from ved_data.export.cloud_stats import CloudStats, cloud_feature_stats, per_channel_cloud_stats
 from ved_data.export.episode_writer import create_bounded_dataset
 from ved_data.export.lerobot_features import LABEL_CER, LABEL_SCENE, dataset_features, pack_cloud
-from ved_data.export.prefetch import prefetched
 
 NUM_POINTS = 64
 HEIGHT, WIDTH = 48, 64
@@ -166,35 +163,3 @@ def test_memory_does_not_grow_with_the_episode(tmp_path: Path) -> None:
     clouds_of_60_frames = 60 * (flat.nbytes + packed.nbytes)  # 6.1 MB
     assert after_70 - after_10 < clouds_of_60_frames / 10
     assert _open(tmp_path / "ds").num_frames == 70
-
-
-def test_prefetched_keeps_order_and_bounds_the_lookahead() -> None:
-    started: list[int] = []
-    lock = threading.Lock()
-
-    def slow_square(x: int) -> int:
-        with lock:
-            started.append(x)
-        time.sleep(0.001)
-        return x * x
-
-    results = []
-    for index, value in enumerate(prefetched(slow_square, range(20), ahead=2)):
-        time.sleep(0.002)
-        with lock:
-            assert len(started) <= index + 1 + 2  # the current item and at most `ahead` beyond it
-        results.append(value)
-    assert results == [x * x for x in range(20)]
-
-
-def test_prefetched_raises_at_the_failing_item() -> None:
-    def fail_at_3(x: int) -> int:
-        if x == 3:
-            raise ValueError("frame 3 is corrupt")
-        return x
-
-    got = []
-    with pytest.raises(ValueError, match="frame 3"):
-        for value in prefetched(fail_at_3, range(10)):
-            got.append(value)
-    assert got == [0, 1, 2]

@@ -223,6 +223,8 @@ class DepthRegionMaskBackend:
     """The default depth-connected region growing of :func:`~ved_data.perception.masks.embodiment_mask`."""
 
     name = "depth_region"
+    #: `mask` may run on several frames at once (a pure function of its inputs).
+    thread_safe = True
 
     def __init__(self, config: MaskConfig | None = None, **config_fields: Any):
         if config is not None and config_fields:
@@ -260,6 +262,8 @@ class PrecomputedMaskBackend:
     """
 
     name = "precomputed"
+    #: `mask` may run on several frames at once (reads one file per call).
+    thread_safe = True
 
     def __init__(self, folder: Path | str, dilation_px: int = 0):
         self.folder = Path(folder)
@@ -290,6 +294,8 @@ class Sam2MaskBackend:
     """
 
     name = "sam2"
+    #: `mask` may run on several frames at once (one predictor holds the image it was given).
+    thread_safe = False
 
     def __init__(self, checkpoint: Path | str | None = None, model_cfg: str | None = None,
                  device: str = "cpu", dilation_px: int = MASK_DILATION_PX):

@@ -22,6 +22,7 @@ from ved_data.capture import CaptureMeta, read_color, read_depth_raw
 from ved_data.cer import CER_DESIGNS, GripperGeometry
 from ved_data.errors import StageError
 from ved_data.geometry.voxel import WorkspaceBox
+from ved_data.prefetch import frame_threads, prefetched
 from ved_data.recipe import Recipe
 from ved_data.stages.base import RunOptions, Stage, StageContext
 
@@ -147,18 +148,29 @@ class CanonicalStage(Stage):
 
         kept_set = set(kept.tolist())
         written = 0
-        mask_stream = artifacts.iter_masks(masks_path)
+
+        def kept_frames():
+            """(row, mask, decoded frame or None) of every kept row, in order, on the caller's thread
+            (the mask stream is read in order; frames the background sampled are decoded already)."""
+            for row, frame_mask in enumerate(artifacts.iter_masks(masks_path)):
+                if row in kept_set:
+                    yield row, frame_mask, decoded.pop(row, None)
+
+        def canonical_of(item):
+            """One frame decoded and canonicalized on a worker thread (frames are independent)."""
+            row, frame_mask, frame_data = item
+            color, depth = frame_data or load(row)
+            pose = width = None
+            if settings.add_cer:
+                pose, width = actions["pose"][row].astype(np.float64), float(actions["width"][row])
+            frame = canonicalize_frame(color, depth, intrinsics, frame_mask, pose, width, settings,
+                                       background, seen, background_depth)
+            return row, color, depth, frame
+
+        threads = frame_threads()
         with artifacts.CloudWriter(ctx.output / artifacts.CLOUDS_FILE) as clouds, \
                 artifacts.ViewWriter(ctx.output / artifacts.VIEWS_FILE, meta.depth_scale, options.with_depth, options.with_background) as views:
-            for row, frame_mask in enumerate(mask_stream):
-                if row not in kept_set:
-                    continue
-                color, depth = decoded.pop(row, None) or load(row)
-                pose = width = None
-                if settings.add_cer:
-                    pose, width = actions["pose"][row].astype(np.float64), float(actions["width"][row])
-                frame = canonicalize_frame(color, depth, intrinsics, frame_mask, pose, width, settings,
-                                           background, seen, background_depth)
+            for row, color, depth, frame in prefetched(canonical_of, kept_frames(), ahead=2 * threads, workers=threads):
                 frame_number = int(frames["frame_index"][row])
                 clouds.add(frame_number, frame.points, frame.labels)
                 depth_view_mm = raw_depth_mm = None

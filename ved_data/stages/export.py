@@ -21,7 +21,7 @@ from ved_data import artifacts
 from ved_data.capture import CaptureMeta, read_color
 from ved_data.errors import StageError
 from ved_data.export.lerobot_features import BACKGROUND_SUFFIX, dataset_features, observation_features, pack_cloud
-from ved_data.export.prefetch import prefetched
+from ved_data.prefetch import prefetched
 from ved_data.export.writer import (PROVENANCE_FILE, VIDEO_ENCODER, frame_targets, lerobot_dataset_writer, sort_stats_keys,
                                     write_provenance)
 from ved_data.recipe import Recipe

@@ -20,6 +20,7 @@ from ved_data.perception.hand_model import require_hand_model
 from ved_data.perception.backends import get_landmark_backend
 from ved_data.perception.landmarks import FrameFlag, HandLandmarkerConfig
 from ved_data.perception.lifting import LiftConfig, lift_episode
+from ved_data.prefetch import prefetched
 from ved_data.recipe import Recipe
 from ved_data.stages.base import RunOptions, Stage, StageContext
 
@@ -68,8 +69,8 @@ class LazyColorFrames:
         return len(self.indices)
 
     def __iter__(self):
-        for path, index in zip(self.paths, self.indices):
-            yield read_color(Path(path), int(index))
+        # Decoded a frame or two ahead on a thread: PNG decoding releases the GIL, so it overlaps the detector.
+        return prefetched(lambda item: read_color(Path(item[0]), int(item[1])), zip(self.paths, self.indices))
 
 
 class HandsStage(Stage):
@@ -92,10 +93,9 @@ class HandsStage(Stage):
         colors = LazyColorFrames(frames["color_path"], indices)
         with captured_native_output(backend.name):
             landmarks = backend.detect(colors, meta.fps, episode=ctx.episode.name if ctx.episode else None)
-        depths = (
-            read_depth_raw(Path(p), int(i)).astype(np.float32) * np.float32(meta.depth_scale)
-            for p, i in zip(frames["depth_path"], indices)
-        )
+        depth_scale = np.float32(meta.depth_scale)
+        depths = prefetched(lambda item: read_depth_raw(Path(item[0]), int(item[1])).astype(np.float32) * depth_scale,
+                            zip(frames["depth_path"], indices))
         camera = meta.camera
         lifted = lift_episode(landmarks, depths, (camera.fx, camera.fy, camera.cx, camera.cy), lift_config(ctx.recipe))
         artifacts.write_table(

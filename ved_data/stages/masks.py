@@ -23,6 +23,7 @@ from ved_data.perception.backends import get_mask_backend
 from ved_data.perception.mask_codec import PackedMaskStore
 from ved_data.perception.mask_consistency import check_mask_consistency, fill_from_neighbours
 from ved_data.perception.masks import MaskConfig
+from ved_data.prefetch import frame_threads, prefetched
 from ved_data.recipe import Recipe
 from ved_data.stages.base import RunOptions, Stage, StageContext
 
@@ -80,13 +81,19 @@ class MasksStage(Stage):
         masks = PackedMaskStore(ctx.output / SCRATCH_FILE, len(frames["frame_index"]), camera.height, camera.width)
         methods: Counter = Counter()
         has_landmarks = np.isfinite(hands["landmarks_px"]).all(axis=2).any(axis=1)
-        for row, (path, index) in enumerate(zip(frames["depth_path"], frames["frame_index"])):
-            if needs_landmarks and not has_landmarks[row]:
-                continue
-            depth = read_depth_raw(Path(path), int(index)).astype(np.float32) * np.float32(meta.depth_scale)
-            color = read_color(Path(frames["color_path"][row]), int(index))
-            masks[row], info = backend.mask(int(index), depth, hands["landmarks_px"][row], hands["landmarks_cam"][row], K,
-                                            color=color)
+        depth_scale = np.float32(meta.depth_scale)
+
+        def mask_of(row: int):
+            """One frame's mask, decoded and computed on a worker thread (frames are independent)."""
+            index = int(frames["frame_index"][row])
+            depth = read_depth_raw(Path(frames["depth_path"][row]), index).astype(np.float32) * depth_scale
+            color = read_color(Path(frames["color_path"][row]), index)
+            return backend.mask(index, depth, hands["landmarks_px"][row], hands["landmarks_cam"][row], K, color=color)
+
+        rows = [row for row in range(len(frames["frame_index"])) if has_landmarks[row] or not needs_landmarks]
+        threads = frame_threads() if getattr(backend, "thread_safe", False) else 1
+        for row, (mask, info) in zip(rows, prefetched(mask_of, rows, ahead=2 * threads, workers=threads)):
+            masks[row] = mask
             methods[info.method] += 1
         measured = has_landmarks if needs_landmarks else np.ones_like(has_landmarks)
         consistency = check_mask_consistency(masks, measured)
