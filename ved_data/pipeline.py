@@ -28,6 +28,7 @@ from typing import Callable, Iterable, Sequence
 from ved_data.capture import RawEpisode, open_episode
 from ved_data import artifacts
 from ved_data.errors import VedError
+from ved_data.prefetch import FRAME_THREADS_ENV, frame_threads
 from ved_data.recipe import Recipe
 from ved_data.stages import STAGES, stage_by_name
 from ved_data.stages.base import RunOptions, Stage, StageContext
@@ -268,16 +269,18 @@ WORKER_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_T
 
 
 @contextmanager
-def _single_threaded_workers():
-    """Worker processes get one BLAS/OpenMP thread each: the parallelism is the processes.
+def _single_threaded_workers(jobs: int):
+    """Worker processes get one BLAS/OpenMP thread each: the parallelism is the processes; and
+    their stages' frame threads (`ved_data.prefetch.frame_threads`) share the CPUs between the `jobs`.
 
     Measured here: with 2 workers each starting a multi-threaded BLAS on 2 cores, the mask stage's
     small matrix products slowed by more than 10x (threads spinning against each other).
     Spawned children inherit the environment, so it is set around the pool and restored after.
     """
-    saved = {name: os.environ.get(name) for name in WORKER_THREAD_VARIABLES}
+    saved = {name: os.environ.get(name) for name in (*WORKER_THREAD_VARIABLES, FRAME_THREADS_ENV)}
     for name in WORKER_THREAD_VARIABLES:
         os.environ.setdefault(name, "1")
+    os.environ.setdefault(FRAME_THREADS_ENV, str(frame_threads(jobs)))
     try:
         yield
     finally:
@@ -331,7 +334,7 @@ def run_episodes(
                 on_episode_done(result)
     else:
         context = multiprocessing.get_context("spawn")
-        with _single_threaded_workers(), ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        with _single_threaded_workers(jobs), ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
             futures = [pool.submit(run_episode, ws.root, f, stage_names, recipe, options) for f in episode_folders]
             for future in as_completed(futures):
                 result = future.result()

@@ -8,6 +8,8 @@ held, so memory stays a few frames whatever the episode's length.
 How many threads a stage uses per process is :func:`frame_threads`: the process's CPUs shared
 between the episodes that run at once (`--jobs`), overridable with `VED_DATA_FRAME_THREADS`. The
 thread count never changes a result, only when it is ready, so it is not part of any cache key.
+While several workers run, BLAS is held to one thread (``threadpoolctl``): every worker calling a
+multi-threaded BLAS at once would put more threads on the cores than there are cores.
 """
 
 from __future__ import annotations
@@ -15,7 +17,10 @@ from __future__ import annotations
 import os
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import nullcontext
 from typing import Callable, Iterable, Iterator, TypeVar
+
+from threadpoolctl import threadpool_limits
 
 Item = TypeVar("Item")
 Result = TypeVar("Result")
@@ -51,7 +56,8 @@ def prefetched(function: Callable[[Item], Result], items: Iterable[Item], ahead:
     at its item. `function` must be safe to call from several threads at once when `workers` > 1."""
     ahead = max(ahead, workers)
     source = iter(items)
-    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="ved-prefetch") as pool:
+    blas_limit = threadpool_limits(limits=1, user_api="blas") if workers > 1 else nullcontext()
+    with blas_limit, ThreadPoolExecutor(max_workers=workers, thread_name_prefix="ved-prefetch") as pool:
         pending: deque[Future[Result]] = deque()
         for item in source:
             pending.append(pool.submit(function, item))

@@ -29,6 +29,7 @@ from ved_data import __version__
 from ved_data.engines.sharded_export import MergedExportStage, Shard, export_shard, shard_upstream
 from ved_data.errors import VedError
 from ved_data.pipeline import EpisodeReport, RunReport, StageOutcome, record_failure, run_episode, run_stage, sweep_leftovers
+from ved_data.prefetch import FRAME_THREADS_ENV
 from ved_data.recipe import Recipe
 from ved_data.stages import STAGES, stage_by_name
 from ved_data.stages.base import RunOptions
@@ -109,9 +110,12 @@ class RayRun:
     def _task(self, function: Callable) -> Any:
         name = function.__name__
         if name not in self._remote:
+            # A task's stages run their frames on as many threads as the CPUs it holds (ved_data.prefetch).
+            frame_threads = str(max(1, int(self.engine.num_cpus)))
             self._remote[name] = self.ray.remote(
                 num_cpus=self.engine.num_cpus, memory=int(self.engine.memory_gb * 2**30),
                 max_retries=self.engine.max_retries, retry_exceptions=False,
+                runtime_env={"env_vars": {FRAME_THREADS_ENV: frame_threads}},
             )(function)
         return self._remote[name]
 
