@@ -18,12 +18,15 @@ An offset other than 0 is taken only when it clearly beats 0 on frames with moti
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+
+from ved_data.prefetch import frame_threads, prefetched
 
 logger = logging.getLogger(__name__)
 
@@ -114,21 +117,20 @@ def estimate_depth_offset(
     if num_frames < 2 * k + 2:
         return SyncEstimate(offset=0)
     centres = np.unique(np.linspace(k, num_frames - 1 - k, min(config.samples, num_frames - 2 * k)).round().astype(int))
-    depth_cache: dict[int, np.ndarray] = {}
+    threads = frame_threads()
 
+    # Neighbouring centres (a short episode) share depth frames: each is decoded once while in reach.
+    @functools.lru_cache(maxsize=(2 * k + 1) * (2 * threads + 1))
     def depth(index: int) -> np.ndarray:
-        if index not in depth_cache:
-            depth_cache[index] = _resize(read_depth_m(index).astype(np.float32), config.work_width, cv2.INTER_NEAREST)
-        return depth_cache[index]
+        return _resize(read_depth_m(index).astype(np.float32), config.work_width, cv2.INTER_NEAREST)
 
-    per_frame: list[dict[int, float]] = []
-    for centre in centres:
+    def centre_scores(centre: int) -> dict[int, float] | None:
+        """One sampled frame's scores, decoded and scored on a worker thread."""
         color = _resize(read_color(int(centre)), config.work_width, cv2.INTER_AREA)
-        scores = frame_scores(color, {o: depth(int(centre) + o) for o in range(-k, k + 1)}, config)
-        if scores is not None:
-            per_frame.append(scores)
-        for stale in [i for i in depth_cache if i < centre - k]:
-            del depth_cache[stale]
+        return frame_scores(color, {o: depth(int(centre) + o) for o in range(-k, k + 1)}, config)
+
+    per_frame = [scores for scores in prefetched(centre_scores, centres.tolist(), ahead=2 * threads, workers=threads)
+                 if scores is not None]
     if len(per_frame) < config.min_informative_frames:
         return SyncEstimate(offset=0, informative_frames=len(per_frame))
     mean = {o: float(np.mean([s[o] for s in per_frame])) for o in range(-k, k + 1)}

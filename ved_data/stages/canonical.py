@@ -78,7 +78,8 @@ def episode_view_background(
     sample = background_rows(kept, trusted)
     wanted = set(sample.tolist())
     sample_masks = {row: mask for row, mask in enumerate(artifacts.iter_masks(masks_dir / artifacts.MASKS_FILE)) if row in wanted}
-    decoded = {int(r): load(int(r)) for r in sample}
+    threads = frame_threads()
+    decoded = dict(zip(sample.tolist(), prefetched(load, sample.tolist(), ahead=2 * threads, workers=threads)))
     background_depth = None
     if len(sample):
         stacked_masks = np.stack([sample_masks[int(r)] for r in sample])
