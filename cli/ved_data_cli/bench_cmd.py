@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any, Optional
 
@@ -105,10 +106,16 @@ def pipeline(
     render_seconds: Optional[float] = typer.Option(
         None, help="Render only this many seconds and play them forward and back to --seconds (rendering a 10-s "
         "720p episode takes ~1 h here); default: render the whole episode."),
+    frame_threads: Optional[int] = typer.Option(
+        None, min=1, help="Threads per stage in the benchmarked commands (sets VED_DATA_FRAME_THREADS; default: the CPUs)."),
     as_json: bool = JsonOpt,
 ) -> None:
     """ingest + canonicalize end to end per resolution: per-stage ms/frame, frames/s, fixed cost, peak RSS, floor."""
     from ved_data.bench.pipeline import DEFAULT_CACHE, bench_pipeline
+    from ved_data.prefetch import FRAME_THREADS_ENV
+
+    if frame_threads is not None:
+        os.environ[FRAME_THREADS_ENV] = str(frame_threads)
 
     sizes = [tuple(int(v) for v in r.lower().split("x")) for r in resolution]
     figures = bench_pipeline(seconds, fps, sizes, cache or DEFAULT_CACHE, memory_repeats=tuple(memory_repeats), raw=raw,

@@ -11,6 +11,9 @@ resident memory of the process tree are sampled while it runs). Then, in the sam
   recipe's settings) alone on the same frames, in this process — the work no pipeline can skip;
 - `ratio_vs_floor` = end-to-end seconds per frame ÷ floor seconds per frame.
 
+The commands' stages work on `frame_threads` threads (`ved_data.prefetch`: the CPUs, or
+`VED_DATA_FRAME_THREADS`); the floor runs on one, as the landmarker must (frames in order).
+
 Rendering episodes is slow (SDF sphere tracing), so they are cached on disk under a folder named
 by their parameters (`generated_episode`); a second run reuses them.
 """
@@ -32,6 +35,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ved_data.bench.parallel import run_measured
+from ved_data.prefetch import frame_threads
 
 logger = logging.getLogger(__name__)
 
@@ -128,8 +132,9 @@ def stage_seconds(workspace: Path) -> dict[str, float]:
     return dict(totals)
 
 
-def floor_seconds(raw_root: Path, recipe_name: str = TASK) -> tuple[float, int]:
-    """(seconds, frames): decode colour + depth of every frame and run the landmarker on them, alone."""
+def floor_seconds(raw_root: Path, recipe_name: str = TASK) -> tuple[float, int, dict[str, float]]:
+    """(seconds, frames, parts): decode colour + depth of every frame and run the landmarker on them,
+    alone; `parts` splits the seconds into colour decoding, depth decoding and the rest (the landmarker)."""
     from ved_data.capture import discover_episodes, open_episode, read_color, read_depth_raw
     from ved_data.native_output import captured_native_output
     from ved_data.perception.landmarks import detect_episode_landmarks
@@ -140,16 +145,24 @@ def floor_seconds(raw_root: Path, recipe_name: str = TASK) -> tuple[float, int]:
     episode = open_episode(discover_episodes(raw_root)[0])
     config = landmarker_config(load_recipe(recipe_name))
     config.model_path = require_hand_model(config.model_path)
+    parts = {"decode_color_s": 0.0, "decode_depth_s": 0.0}
     start = time.perf_counter()
 
     def frames():
         for index, (color_path, depth_path) in enumerate(zip(episode.color_paths, episode.depth_paths)):
+            begin = time.perf_counter()
             read_depth_raw(depth_path, index)
-            yield read_color(color_path, index)
+            middle = time.perf_counter()
+            color = read_color(color_path, index)
+            parts["decode_depth_s"] += middle - begin
+            parts["decode_color_s"] += time.perf_counter() - middle
+            yield color
 
     with captured_native_output("bench floor"):
         detect_episode_landmarks(frames(), episode.meta.fps, config)
-    return time.perf_counter() - start, episode.num_frames
+    total = time.perf_counter() - start
+    parts["landmarker_s"] = total - parts["decode_color_s"] - parts["decode_depth_s"]
+    return total, episode.num_frames, parts
 
 
 def _measure_command(command: list[str]) -> tuple[float, int]:
@@ -170,7 +183,7 @@ def bench_resolution(raw_root: Path, workdir: Path, width: int, height: int, n_f
     stages = stage_seconds(ws)
     fixed_ingest_s, _ = _measure_command(ingest)  # warm cache: start-up, imports, cache checks only
     fixed_canonical_s, _ = _measure_command(canonicalize)
-    floor_s, floor_frames = floor_seconds(raw_root)
+    floor_s, floor_frames, floor_parts = floor_seconds(raw_root)
     if floor_frames != n_frames:
         raise RuntimeError(f"{raw_root}: {floor_frames} frames, expected {n_frames}")
     total_s = ingest_s + canonical_s
@@ -188,6 +201,7 @@ def bench_resolution(raw_root: Path, workdir: Path, width: int, height: int, n_f
         f"{prefix}peak_rss_ingest_mb": ingest_rss / 2**20,
         f"{prefix}peak_rss_canonicalize_mb": canonical_rss / 2**20,
         f"{prefix}floor_ms_per_frame": 1e3 * floor_s / n_frames,
+        **{f"{prefix}floor_{name.removesuffix('_s')}_ms_per_frame": 1e3 * s / n_frames for name, s in floor_parts.items()},
         f"{prefix}ratio_vs_floor": total_s / floor_s,
         f"{prefix}ratio_vs_floor_without_fixed_cost": (total_s - fixed_ingest_s - fixed_canonical_s) / floor_s,
     })
@@ -259,7 +273,8 @@ def bench_pipeline(
         episode = open_episode(discover_episodes(raw)[0])
         resolutions = [(episode.meta.camera.width, episode.meta.camera.height)]
         n_frames, fps = episode.num_frames, episode.meta.fps
-        figures.update({"seconds": n_frames / fps, "fps": fps, "raw": str(raw)})
+        rendered_frames = n_frames
+        figures.update({"seconds": n_frames / fps, "fps": fps, "raw": str(raw), "rendered_seconds": None})
     for width, height in resolutions:
         raw_root = Path(raw) if raw is not None else generated_episode(cache, width, height, rendered_frames, fps, seed)
         tmp = Path(tempfile.mkdtemp(dir=workdir, prefix="ved-bench-pipeline-"))
@@ -275,4 +290,5 @@ def bench_pipeline(
     ratios = [figures[f"{w}x{h}_ratio_vs_floor"] for w, h in resolutions]
     figures["ratio_vs_floor_max"] = float(np.max(ratios))
     figures["cpu_count"] = os.cpu_count()
+    figures["frame_threads"] = frame_threads()  # what the commands' stages used (they inherit the environment)
     return figures
