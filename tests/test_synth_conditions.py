@@ -40,7 +40,15 @@ def plain():
     return _render()
 
 
-def test_default_config_still_renders_the_bundled_example_byte_for_byte():
+# The generator's floating-point functions (NumPy's SIMD sin/exp/sqrt) round differently on CPUs
+# with other vector units: re-rendered on an AVX-512 machine, 16 of the example frame's 307,200 depth
+# pixels differ by one unit and the JPEG re-encoding of the colour moves a few pixels by a few levels.
+# What must hold is the same render up to that noise, not the same bytes.
+MAX_DEPTH_UNITS_CHANGED = 0.001   # share of depth pixels that may differ, by one unit at most
+MAX_COLOUR_MEAN_ABS_LEVELS = 0.1  # mean |difference| of the decoded colour, in 8-bit levels
+
+
+def test_default_config_still_renders_the_bundled_example():
     spec = importlib.util.spec_from_file_location("generate_example", REPO / "examples" / "generate_example.py")
     example = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(example)
@@ -55,8 +63,12 @@ def test_default_config_still_renders_the_bundled_example_byte_for_byte():
             cv2.IMWRITE_JPEG_QUALITY, example.EXAMPLE_JPEG_QUALITY, cv2.IMWRITE_JPEG_OPTIMIZE, 1])
         ok2, depth = cv2.imencode(".png", depth_to_units(episode.depth_m[t]), [cv2.IMWRITE_PNG_COMPRESSION, 9])
         assert ok and ok2
-        assert color.tobytes() == (folder / "color" / f"{frame:06d}.jpg").read_bytes(), frame
-        assert depth.tobytes() == (folder / "depth" / f"{frame:06d}.png").read_bytes(), frame
+        stored_colour = cv2.imread(str(folder / "color" / f"{frame:06d}.jpg")).astype(np.int16)
+        colour_change = np.abs(cv2.imdecode(color, cv2.IMREAD_COLOR).astype(np.int16) - stored_colour)
+        assert colour_change.mean() <= MAX_COLOUR_MEAN_ABS_LEVELS, frame
+        stored_depth = cv2.imread(str(folder / "depth" / f"{frame:06d}.png"), cv2.IMREAD_UNCHANGED).astype(np.int32)
+        depth_change = np.abs(cv2.imdecode(depth, cv2.IMREAD_UNCHANGED).astype(np.int32) - stored_depth)
+        assert depth_change.max() <= 1 and (depth_change > 0).mean() <= MAX_DEPTH_UNITS_CHANGED, frame
     assert np.array_equal(load_masks(folder)[frames], episode.mask)
     with np.load(folder / "ground_truth" / "ground_truth.npz") as truth:
         for name in ("keypoints_cam", "tip_surface_cam", "T_cam_gripper", "phase", "timestamps"):
