@@ -7,6 +7,8 @@ A raw root holds one folder per episode::
         capture.json          # CaptureMeta below (schemas/capture.schema.json)
         color/000000.png      # 8-bit RGB, .png or .jpg
         depth/000000.png      # uint16, registered to colour, `depth_scale` metres per unit
+        cameras/<name>/color/000000.png   # optional extra calibrated cameras (`cameras` in capture.json)
+        cameras/<name>/depth/000000.png   # frame numbers of their own; paired by timestamp at ingest
 
 Raw data is only ever read. Validation collects what is wrong and raises one `CaptureError`
 naming the file, the frame and the problem, so that the pipeline can stop that episode, go on
@@ -39,6 +41,7 @@ logger = logging.getLogger(__name__)
 CAPTURE_FILE = "capture.json"
 COLOR_DIR = "color"
 DEPTH_DIR = "depth"
+CAMERAS_DIR = "cameras"
 COLOR_SUFFIXES = (".png", ".jpg", ".jpeg")
 DEPTH_SUFFIXES = (".png",)
 CAPTURE_SCHEMA_VERSION = 1
@@ -84,6 +87,45 @@ class CameraModel(BaseModel):
         )
 
 
+def check_rigid_transform(value: list[list[float]] | None, name: str) -> list[list[float]] | None:
+    """A 4x4 proper rigid transform (rotation block orthonormal, det +1, last row 0 0 0 1), or None."""
+    if value is None:
+        return value
+    matrix = np.asarray(value, dtype=np.float64)
+    if matrix.shape != (4, 4):
+        raise ValueError(f"{name} must be 4x4, got shape {matrix.shape}")
+    rotation = matrix[:3, :3]
+    if not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-4) or np.linalg.det(rotation) < 0:
+        raise ValueError(f"{name}'s rotation block is not a proper rotation")
+    if not np.allclose(matrix[3], [0, 0, 0, 1]):
+        raise ValueError(f"{name}'s last row must be [0, 0, 0, 1]")
+    return value
+
+
+class ExtraCamera(BaseModel):
+    """One more calibrated RGB-D camera of a capture, besides the reference (top-level) camera.
+
+    Its frames are `cameras/<name>/color|depth/NNNNNN.png`, numbered on their own; ingest pairs
+    each reference frame with this camera's frame nearest in time (`ved_data.multicam.pairing`),
+    so `timestamps` must be on the reference camera's clock.
+    """
+
+    model_config = ConfigDict(extra="allow")
+    name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$", description="folder name under cameras/ (e.g. a serial)")
+    camera: CameraModel
+    depth_scale: float = Field(gt=0, description="metres per depth unit of this camera")
+    T_ref_camera: list[list[float]] = Field(
+        description="4x4 extrinsics: maps this camera's points into the reference camera's frame")
+    timestamps: list[float] | None = Field(
+        default=None, description="per-frame timestamps, seconds, on the reference camera's clock; omitted: "
+        "frame_index / fps of the capture")
+
+    @field_validator("T_ref_camera")
+    @classmethod
+    def _check_extrinsics(cls, value: list[list[float]]) -> list[list[float]]:
+        return check_rigid_transform(value, "T_ref_camera")
+
+
 class CaptureMeta(BaseModel):
     """`capture.json`: how one episode was recorded."""
 
@@ -105,20 +147,49 @@ class CaptureMeta(BaseModel):
         "unsynchronized); omitted: ingest estimates it from edge alignment on moving frames; 0: pair as stored",
     )
 
+    # These two are left out of the dump when absent, so that a one-camera capture's stored copy stays byte-identical.
+    camera_name: str | None = Field(
+        default=None, exclude_if=lambda value: value is None,
+        description="optional name of the (reference) camera, e.g. its serial; recorded in the export's provenance")
+    cameras: list[ExtraCamera] | None = Field(
+        default=None, exclude_if=lambda value: value is None,
+        description="optional extra calibrated cameras; the top-level camera is the reference camera, in "
+        "whose frame the canonical cloud is fused and the CER posed")
+
     @field_validator("T_base_camera")
     @classmethod
     def _check_extrinsics(cls, value: list[list[float]] | None) -> list[list[float]] | None:
-        if value is None:
-            return value
-        matrix = np.asarray(value, dtype=np.float64)
-        if matrix.shape != (4, 4):
-            raise ValueError(f"T_base_camera must be 4x4, got shape {matrix.shape}")
-        rotation = matrix[:3, :3]
-        if not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-4) or np.linalg.det(rotation) < 0:
-            raise ValueError("T_base_camera's rotation block is not a proper rotation")
-        if not np.allclose(matrix[3], [0, 0, 0, 1]):
-            raise ValueError("T_base_camera's last row must be [0, 0, 0, 1]")
+        return check_rigid_transform(value, "T_base_camera")
+
+    @field_validator("cameras")
+    @classmethod
+    def _check_camera_names(cls, value: list[ExtraCamera] | None) -> list[ExtraCamera] | None:
+        if value is not None:
+            names = [c.name for c in value]
+            if len(set(names)) != len(names):
+                raise ValueError(f"camera names must be unique, got {names}")
         return value
+
+
+@dataclass(frozen=True)
+class ExtraCameraFrames:
+    """An extra camera of a raw episode: its calibration and the paths of its frames, in order."""
+
+    meta: ExtraCamera
+    color_paths: tuple[Path, ...]
+    depth_paths: tuple[Path, ...]
+    fps: float
+
+    @property
+    def name(self) -> str:
+        return self.meta.name
+
+    @property
+    def timestamps(self) -> np.ndarray:
+        """(T_c,) seconds on the reference clock: the camera's own, else frame_index / fps."""
+        if self.meta.timestamps is not None:
+            return np.asarray(self.meta.timestamps, dtype=np.float64)
+        return np.arange(len(self.color_paths), dtype=np.float64) / self.fps
 
 
 @dataclass(frozen=True)
@@ -130,6 +201,7 @@ class RawEpisode:
     meta: CaptureMeta
     color_paths: tuple[Path, ...]
     depth_paths: tuple[Path, ...]
+    extra_cameras: tuple[ExtraCameraFrames, ...] = ()
 
     @property
     def num_frames(self) -> int:
@@ -305,7 +377,7 @@ def _index_frames(folder: Path) -> tuple[tuple[Path, ...], tuple[Path, ...]]:
     return tuple(colors[i] for i in range(count)), tuple(depths[i] for i in range(count))
 
 
-def _check_timestamps(meta: CaptureMeta, count: int, path: Path) -> None:
+def _check_timestamps(meta: CaptureMeta | ExtraCamera, count: int, path: Path) -> None:
     if meta.timestamps is None:
         return
     stamps = np.asarray(meta.timestamps, dtype=np.float64)
@@ -332,7 +404,25 @@ def open_episode(folder: Path) -> RawEpisode:
     meta = load_capture_meta(folder)
     color_paths, depth_paths = _index_frames(folder)
     _check_timestamps(meta, len(color_paths), folder / CAPTURE_FILE)
-    return RawEpisode(folder.name, folder, meta, color_paths, depth_paths)
+    extra = _index_extra_cameras(folder, meta) if meta.cameras is not None or (folder / CAMERAS_DIR).is_dir() else ()
+    return RawEpisode(folder.name, folder, meta, color_paths, depth_paths, extra)
+
+
+def _index_extra_cameras(folder: Path, meta: CaptureMeta) -> tuple[ExtraCameraFrames, ...]:
+    """Index `cameras/<name>/` for every camera `capture.json` lists; folders and list must agree."""
+    listed = [c.name for c in meta.cameras or []]
+    on_disk = sorted(p.name for p in (folder / CAMERAS_DIR).iterdir() if p.is_dir()) if (folder / CAMERAS_DIR).is_dir() else []
+    if sorted(listed) != on_disk:
+        raise CaptureError(
+            f"mismatched cameras: capture.json lists {len(listed)} extra camera(s) ({', '.join(listed) or 'none'}) but "
+            f"{CAMERAS_DIR}/ holds {len(on_disk)} ({', '.join(on_disk) or 'none'})", path=folder / CAPTURE_FILE)
+    cameras = []
+    for camera in meta.cameras or []:
+        camera_folder = folder / CAMERAS_DIR / camera.name
+        color_paths, depth_paths = _index_frames(camera_folder)
+        _check_timestamps(camera, len(color_paths), camera_folder)
+        cameras.append(ExtraCameraFrames(camera, color_paths, depth_paths, meta.fps))
+    return tuple(cameras)
 
 
 def validate_frames(episode: RawEpisode) -> None:

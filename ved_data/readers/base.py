@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator, Protocol
+from typing import Callable, Iterator, Protocol
 
 import numpy as np
 
@@ -59,6 +59,31 @@ class Frame:
         return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
+@dataclass
+class ExtraStream:
+    """One extra calibrated camera of a multi-camera recording, as a reader hands it to the converter:
+    its name, calibration, `T_ref_camera` (4x4, its points into the reference camera's frame) and its
+    frames, whose timestamps are on the reference camera's clock (the same origin as its frames)."""
+
+    name: str
+    calibration: StreamCalibration
+    T_ref_camera: list[list[float]]
+    frames: Callable[[], Iterator[Frame]]
+
+
+@dataclass(frozen=True)
+class CameraSelection:
+    """How a recording with several cameras is read: each camera as its own episode (the default), or
+    all of them as one multi-camera episode (`fuse`) whose reference camera is `reference` (default:
+    the first in sorted order)."""
+
+    fuse: bool = False
+    reference: str | None = None
+
+    def as_options(self) -> dict:
+        return {"fuse_cameras": True, "reference_camera": self.reference} if self.fuse else {}
+
+
 class CaptureReader(Protocol):
     """One recording, opened. `calibration` is cheap; `frames` streams and may raise `CaptureError`."""
 
@@ -68,6 +93,9 @@ class CaptureReader(Protocol):
     def calibration(self) -> StreamCalibration: ...
 
     def frames(self) -> Iterator[Frame]: ...
+
+    # Optional, for multi-camera readers: `def extra_cameras(self) -> list[ExtraStream]` (the converter
+    # writes them under cameras/<name>/ and lists them in capture.json).
 
 
 class StreamPairer:

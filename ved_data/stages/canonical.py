@@ -145,6 +145,11 @@ class CanonicalStage(Stage):
                 ctx.inputs["masks"], frames["frame_index"], kept, load, intrinsics.shape, options.with_depth)
             ctx.count("background_frames", len(decoded))
 
+        fusion = None
+        if meta.cameras:  # extra cameras: the scene cloud fused over all of them (none in a one-camera capture)
+            from ved_data.multicam.fusion import CameraFusion
+
+            fusion = CameraFusion(ctx.inputs["ingest"], ctx.inputs["masks"], meta, settings)
         kept_set = set(kept.tolist())
         written = 0
         mask_stream = artifacts.iter_masks(masks_path)
@@ -159,6 +164,8 @@ class CanonicalStage(Stage):
                     pose, width = actions["pose"][row].astype(np.float64), float(actions["width"][row])
                 frame = canonicalize_frame(color, depth, intrinsics, frame_mask, pose, width, settings,
                                            background, seen, background_depth)
+                if fusion is not None:
+                    frame = fusion.fuse(row, frame, color, depth, intrinsics, frame_mask)
                 frame_number = int(frames["frame_index"][row])
                 clouds.add(frame_number, frame.points, frame.labels)
                 depth_view_mm = raw_depth_mm = None
@@ -172,3 +179,5 @@ class CanonicalStage(Stage):
         if written != len(kept):
             raise StageError(f"{masks_path}: the mask stream holds fewer frames than the episode's {len(frames['frame_index'])}")
         ctx.count("frames", len(kept))
+        for name, value in (fusion.counts.items() if fusion is not None else ()):
+            ctx.count(name, value)

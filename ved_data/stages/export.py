@@ -136,8 +136,13 @@ class ExportStage(Stage):
             "frames_subsampled": frames_subsampled,
             "num_points": recipe.export.num_points,
         }
+        fused = {}
+        if any(meta.cameras for meta in metas.values()):  # only then: one-camera provenance stays as it was
+            from ved_data.multicam.provenance import cameras_provenance
+
+            fused = {"cameras": cameras_provenance(metas)}
         write_provenance(root, recipe, options.variant, options.cer_design or recipe.cer.design, options.state,
-                         first.model_dump(mode="json"), summary)
+                         first.model_dump(mode="json"), summary, **fused)
         (ctx.output / SUMMARY_FILE).write_text(json.dumps(summary, indent=2))
 
 

@@ -130,6 +130,10 @@ class IngestStage(Stage):
         for path in (*episode.color_paths, *episode.depth_paths):
             stat = path.stat()
             digest.update(f"{path.parent.name}/{path.name}:{stat.st_size}:{stat.st_mtime_ns}".encode())
+        for camera in episode.extra_cameras:  # none in a one-camera capture: its key stays what it was
+            for path in (*camera.color_paths, *camera.depth_paths):
+                stat = path.stat()
+                digest.update(f"{camera.name}/{path.parent.name}/{path.name}:{stat.st_size}:{stat.st_mtime_ns}".encode())
         return digest.hexdigest()
 
     def run(self, ctx: StageContext) -> None:
@@ -151,6 +155,12 @@ class IngestStage(Stage):
             },
         )
         (ctx.output / artifacts.CAPTURE_COPY).write_text(episode.meta.model_dump_json(indent=2))
+        if episode.extra_cameras:
+            from ved_data.multicam.frames import validate_camera_headers, write_camera_tables
+
+            validate_camera_headers(episode)
+            for name, value in write_camera_tables(episode, colour_rows, ctx.output).items():
+                ctx.count(name, value)
         ctx.count("frames", int(colour_rows.size))
         ctx.count("depth_frame_offset", offset)
         logger.debug("ingested %s: %d frames", episode.name, episode.num_frames)

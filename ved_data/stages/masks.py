@@ -112,3 +112,10 @@ class MasksStage(Stage):
         for method, count in methods.items():
             ctx.count(f"mask_{method}", count)
         ctx.count("mask_px_mean", int(areas.sum() / max(1, int((areas > 0).sum()))))
+        if meta.cameras:  # extra cameras: their masks from the reference's (none in a one-camera capture)
+            from ved_data.multicam.masks import write_camera_masks
+
+            name, options = mask_backend_settings(ctx.recipe)
+            config = MaskConfig(**options) if name == DEFAULT_MASK_BACKEND else None
+            for key, value in write_camera_masks(ctx.output, ctx.inputs["ingest"], meta, frames, hands, config).items():
+                ctx.count(key, value)

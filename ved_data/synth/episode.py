@@ -474,17 +474,23 @@ def _condition_style(config: SynthEpisodeConfig, skeleton_cam: HandSkeleton, cuf
     return RenderStyle(exposure=cond.OVEREXPOSURE_GAIN if conditions.overexposed else 1.0, sleeve=sleeve)
 
 
-def render_episode(config: SynthEpisodeConfig, frames: Sequence[int] | None = None) -> SynthEpisode:
+def render_episode(config: SynthEpisodeConfig, frames: Sequence[int] | None = None,
+                   T_ref_view: np.ndarray | None = None) -> SynthEpisode:
     """Render an episode deterministically from its config.
 
     frames: render only these frame indices (the episode then holds just them, in this order;
     each is exactly the frame the whole episode would have): for quick looks and tests.
+    T_ref_view: render the same episode (scene, hand, motion) as a second camera sees it, posed at
+    this 4x4 transform in the config's own camera frame (maps the second camera's points into the
+    first's); every array is then in the second camera's frame and pixels. For multi-camera tests.
     """
     rng = np.random.default_rng(config.seed)
     camera = config.camera
     scene, start, goal, view_h, right_h, distance = _sample_scene(config, rng)
     script, base_pose, scene = _script(config, rng, scene, start, goal, view_h, right_h)
     scene = _dolly_to_distance(scene, script, distance)
+    if T_ref_view is not None:
+        scene = replace(scene, T_world_cam=scene.T_world_cam @ np.asarray(T_ref_view, dtype=np.float64))
     T_cam_world = scene.T_cam_world
     offsets = _keypoint_surface_offsets(HandShape())
     frame_ids = list(range(config.n_frames)) if frames is None else [int(f) for f in frames]

@@ -1,0 +1,128 @@
+"""One canonical scene cloud from several cameras, in the reference camera's frame.
+
+Each camera's frame is deprojected, its embodiment pixels dropped (its own mask), moved into the
+reference frame with its extrinsics, and all points are concatenated; the workspace crop and the
+voxel grid (anchored at the workspace's min corner, `ved_data.geometry.voxel`) are applied once,
+to the union, so a surface seen by two cameras gives one voxel, not two offset copies. The CER
+is then appended as for one camera (it is posed in the reference frame already).
+
+This is the plain path (a point list per camera, `voxel_downsample`), not the one-camera frame
+path of `canonical_scene_cloud`, whose crop and grid tables assume one camera at the grid's
+frame. With the reference camera alone it gives the same voxels (tests/test_multicam.py).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from ved_data import artifacts
+from ved_data.canonical_frame import CanonicalFrame, FrameSettings
+from ved_data.capture import CaptureMeta
+from ved_data.errors import StageError
+from ved_data.export.lerobot_features import LABEL_CER, LABEL_SCENE
+from ved_data.geometry.camera import CameraIntrinsics, deproject_depth
+from ved_data.geometry.voxel import WorkspaceBox, voxel_downsample
+from ved_data.multicam.frames import CameraFrames, load_cameras
+from ved_data.multicam.masks import CAMERA_MASKS_FILE, transform_points
+
+COLOR_SCALE = 255.0
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """One camera's frame for fusion: colour, depth (m), intrinsics, embodiment mask (None = keep all),
+    and the 4x4 transform of its points into the reference frame (identity for the reference)."""
+
+    color: np.ndarray
+    depth_m: np.ndarray
+    intrinsics: CameraIntrinsics
+    mask_remove: np.ndarray | None
+    T_ref_camera: np.ndarray
+
+
+def camera_points(view: CameraView) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) float64 points in the reference frame and (N, 3) float64 colours in [0, 1] of the
+    view's pixels with a reading and outside its mask (no crop yet: the crop is in the reference frame)."""
+    points = deproject_depth(np.asarray(view.depth_m, dtype=np.float32), view.intrinsics).reshape(-1, 3)
+    keep = points[:, 2] > 0  # NaN fails too
+    if view.mask_remove is not None:
+        keep &= ~view.mask_remove.reshape(-1)
+    colors = view.color.reshape(-1, 3)[keep].astype(np.float64) / COLOR_SCALE
+    return transform_points(np.asarray(view.T_ref_camera, dtype=np.float64), points[keep]), colors
+
+
+def fused_scene_cloud(views: list[CameraView], workspace: WorkspaceBox, voxel_size: float
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Every view's points in the reference frame, cropped to `workspace` and voxelized once.
+
+    Returns (M, 3) float32 xyz and (M, 3) float32 rgb in [0, 1], rows sorted by voxel key, as
+    `canonical_scene_cloud` returns them for one camera.
+    """
+    parts = [camera_points(view) for view in views]
+    xyz = np.concatenate([p[0] for p in parts]) if parts else np.zeros((0, 3))
+    rgb = np.concatenate([p[1] for p in parts]) if parts else np.zeros((0, 3))
+    inside = workspace.contains(xyz)
+    return voxel_downsample(xyz[inside], rgb[inside], voxel_size, workspace.min_array)
+
+
+def with_scene(frame: CanonicalFrame, xyz: np.ndarray, rgb: np.ndarray) -> CanonicalFrame:
+    """`frame` with its scene rows replaced by (xyz, rgb), its CER rows kept after them."""
+    cer = frame.points[frame.scene_points:, :3]
+    points = np.zeros((len(xyz) + len(cer), 6), dtype=np.float32)
+    points[: len(xyz), :3], points[: len(xyz), 3:], points[len(xyz):, :3] = xyz, rgb, cer
+    labels = np.full(len(points), LABEL_SCENE, dtype=np.uint8)
+    labels[len(xyz):] = LABEL_CER
+    return dataclasses.replace(frame, points=points, labels=labels, scene_points=len(xyz))
+
+
+class CameraFusion:
+    """The canonical stage's multi-camera step: per kept reference row (in increasing order), the
+    fused scene cloud of the reference frame and every extra camera paired with it."""
+
+    def __init__(self, ingest_dir: Path, masks_dir: Path, meta: CaptureMeta, settings: FrameSettings):
+        self.cameras: list[CameraFrames] = load_cameras(ingest_dir, meta)
+        self.settings = settings
+        self.counts: Counter = Counter()
+        self._masks: dict[str, Iterator[np.ndarray]] = {}
+        self._rows: dict[str, int] = {}
+        if settings.remove_embodiment:
+            for camera in self.cameras:
+                path = masks_dir / CAMERA_MASKS_FILE.format(name=camera.name)
+                if not path.is_file():
+                    raise StageError(f"{path}: no masks for camera {camera.name} (re-run ingest: the masks stage makes them)")
+                self._masks[camera.name] = artifacts.iter_masks(path)
+                self._rows[camera.name] = -1
+
+    def _mask(self, camera: CameraFrames, row: int) -> np.ndarray | None:
+        if not self.settings.remove_embodiment:
+            return None
+        stream = self._masks[camera.name]
+        mask = None
+        while self._rows[camera.name] < row:
+            mask = next(stream, None)
+            if mask is None:
+                raise StageError(f"masks of camera {camera.name}: fewer frames than the episode (row {row})")
+            self._rows[camera.name] += 1
+        return mask
+
+    def fuse(self, row: int, frame: CanonicalFrame, color: np.ndarray, depth_m: np.ndarray,
+             intrinsics: CameraIntrinsics, ref_mask: np.ndarray | None) -> CanonicalFrame:
+        """`frame` (the reference camera's canonical frame of `row`) with its scene cloud fused over all cameras."""
+        views = [CameraView(color, depth_m, intrinsics, ref_mask if self.settings.remove_embodiment else None, np.eye(4))]
+        for camera in self.cameras:
+            mask = self._mask(camera, row)
+            pair = camera.read(row)
+            if pair is None:
+                self.counts[f"frames_without_camera_{camera.name}"] += 1
+                continue
+            views.append(CameraView(pair[0], pair[1], camera.intrinsics, mask, camera.T_ref_camera))
+        self.counts["fused_frames"] += 1
+        self.counts["fused_views_total"] += len(views)
+        xyz, rgb = fused_scene_cloud(views, self.settings.workspace, self.settings.voxel_size)
+        return with_scene(frame, xyz, rgb)
