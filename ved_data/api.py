@@ -13,7 +13,7 @@ import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 from ved_data import __version__
 from ved_data.capture import RawEpisode, discover_episodes
@@ -41,6 +41,9 @@ from ved_data.workspace import (
     workspace_lock,
     write_json_atomic,
 )
+
+if TYPE_CHECKING:
+    from ved_data.readers.base import CameraSelection
 
 logger = logging.getLogger(__name__)
 
@@ -118,6 +121,7 @@ def ingest(
     fmt: str | None = None,
     topics: dict[str, str] | None = None,
     engine: Engine | None = None,
+    cameras: CameraSelection | None = None,
 ) -> RunReport:
     """Run ingest → hands → masks → frames → actions for every episode under `raw_root`.
 
@@ -126,7 +130,8 @@ def ingest(
     in another format (`ved_data.readers`, detected or `fmt`) is first converted into the
     project's layout inside the workspace, which then serves as the raw root; a recording that
     cannot be converted fails as its episode's ingest, and the others go on. `engine` says where
-    episodes run (default: this machine, `jobs` processes; `RayEngine` for a cluster).
+    episodes run (default: this machine, `jobs` processes; `RayEngine` for a cluster). `cameras`
+    (`CameraSelection(fuse=True)`): a multi-camera recording becomes one episode with extra cameras.
     """
     from ved_data.readers import resolve_format
     from ved_data.readers.folder import FORMAT as FOLDER_FORMAT
@@ -140,7 +145,7 @@ def ingest(
     with workspace_lock(ws.root, "ingest", wait):
         failed: list[EpisodeReport] = []
         if reader_format.name != FOLDER_FORMAT:
-            raw_root, folders, failed = _convert_into_workspace(ws, raw_root, reader_format.name, topics, jobs)
+            raw_root, folders, failed = _convert_into_workspace(ws, raw_root, reader_format.name, topics, jobs, cameras)
         if ws.state_file.is_file():
             previous = Path(read_json(ws.state_file).get("raw_root", ""))
             if previous != raw_root:
@@ -167,15 +172,15 @@ def converted_root(ws: Workspace, source: Path, fmt: str) -> Path:
     return ws.root / CONVERTED_DIR / f"{fmt}-{source.stem}-{digest}"
 
 
-def _convert_into_workspace(ws: Workspace, source: Path, fmt: str, topics: dict[str, str] | None, jobs: int = 1
-                            ) -> tuple[Path, list[Path], list[EpisodeReport]]:
+def _convert_into_workspace(ws: Workspace, source: Path, fmt: str, topics: dict[str, str] | None, jobs: int = 1,
+                            cameras: CameraSelection | None = None) -> tuple[Path, list[Path], list[EpisodeReport]]:
     """Convert `source`'s recordings into the workspace; (raw root, episode folders, failed episodes)."""
     from ved_data.pipeline import StageOutcome
     from ved_data.pipeline import record_failure  # the same failure file a stage writes
     from ved_data.readers.convert import convert_input
 
     root = converted_root(ws, source, fmt)
-    result = convert_input(source, root, fmt, topics, prune=True, jobs=jobs)
+    result = convert_input(source, root, fmt, topics, prune=True, jobs=jobs, cameras=cameras)
     failed = []
     for name, reason in result.failures:
         record_failure(ws, name, stage_by_name("ingest"), "unconvertible", reason)
@@ -185,11 +190,14 @@ def _convert_into_workspace(ws: Workspace, source: Path, fmt: str, topics: dict[
     return root, result.folders, failed
 
 
-def count_episodes(raw_root: Path, fmt: str | None = None) -> int:
+def count_episodes(raw_root: Path, fmt: str | None = None, cameras: CameraSelection | None = None) -> int:
     """How many episodes `ingest` will run over `raw_root` (for its progress bar)."""
     from ved_data.readers import resolve_format
 
-    return len(resolve_format(Path(raw_root), fmt).sources(Path(raw_root)))
+    reader_format = resolve_format(Path(raw_root), fmt)
+    if cameras is not None and cameras.fuse and reader_format.multi_camera is not None:
+        return len(reader_format.multi_camera.sources(Path(raw_root)))
+    return len(reader_format.sources(Path(raw_root)))
 
 
 def raw_episode_folders(ws: Workspace, state: WorkspaceState) -> list[Path]:

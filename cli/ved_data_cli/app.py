@@ -26,7 +26,8 @@ from rich.table import Table
 from ved_data.errors import VedError
 from ved_data_cli.engine_options import AddressOpt, EngineOpt, RetriesOpt, ShardsOpt, TaskCpusOpt, TaskMemoryOpt, build_engine
 from ved_data.workspace import DEFAULT_WORKSPACE, describe_os_error
-from ved_data_cli.input_options import FormatOpt, TopicOpt, parse_topics
+from ved_data_cli.input_options import (FormatOpt, FuseCamerasOpt, ReferenceCameraOpt, TopicOpt, camera_selection,
+                                        parse_topics)
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_PARTIAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
@@ -113,6 +114,8 @@ def ingest(
     wait: bool = WaitOpt,
     fmt: Optional[str] = FormatOpt,
     topics: Optional[list[str]] = TopicOpt,
+    fuse_cameras: bool = FuseCamerasOpt,
+    reference_camera: Optional[str] = ReferenceCameraOpt,
     engine: str = EngineOpt, address: Optional[str] = AddressOpt, task_cpus: float = TaskCpusOpt,
     task_memory: float = TaskMemoryOpt, max_retries: int = RetriesOpt,
 ) -> None:
@@ -120,10 +123,11 @@ def ingest(
     from ved_data import api
 
     runner = build_engine(engine, _jobs(jobs), address, task_cpus, task_memory, max_retries)
-    total = api.count_episodes(raw, fmt)
+    cameras = camera_selection(fuse_cameras, reference_camera)
+    total = api.count_episodes(raw, fmt, cameras)
     with _episode_progress(total, "ingest") as (advance, stage_started):
         report = api.ingest(raw, task, workspace, overrides, _jobs(jobs), advance, stage_started, wait=wait,
-                            fmt=fmt, topics=parse_topics(topics), engine=runner)
+                            fmt=fmt, topics=parse_topics(topics), engine=runner, cameras=cameras)
     _print_run_summary(report)
     ok = sum(1 for e in report.episodes if e.failed is None)
     out.print(f"ingested {ok}/{len(report.episodes)} episode(s) into {workspace}")

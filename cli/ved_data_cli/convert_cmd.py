@@ -8,7 +8,8 @@ from typing import Optional
 import typer
 from rich.console import Console
 
-from ved_data_cli.input_options import FormatOpt, TopicOpt, parse_topics
+from ved_data_cli.input_options import (FormatOpt, FuseCamerasOpt, ReferenceCameraOpt, TopicOpt, camera_selection,
+                                        parse_topics)
 
 out = Console(soft_wrap=True)
 console = Console(stderr=True, soft_wrap=True)
@@ -19,6 +20,8 @@ def convert(
     destination: Path = typer.Argument(..., help="Raw root to write: one episode folder per recording."),
     fmt: Optional[str] = FormatOpt,
     topics: Optional[list[str]] = TopicOpt,
+    fuse_cameras: bool = FuseCamerasOpt,
+    reference_camera: Optional[str] = ReferenceCameraOpt,
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Recordings converted in parallel processes."),
 ) -> None:
     """Convert recordings to `capture.json` + `color/` + `depth/` episodes (re-running skips unchanged ones)."""
@@ -27,7 +30,8 @@ def convert(
 
     if destination.exists() and any(not (p.is_dir() and (p / SOURCE_STAMP).is_file()) for p in destination.iterdir()):
         raise VedError(f"{destination}: holds files `ved-data convert` did not write; choose a new or empty folder")
-    report = convert_input(source, destination, fmt, parse_topics(topics), jobs=jobs)
+    report = convert_input(source, destination, fmt, parse_topics(topics), jobs=jobs,
+                           cameras=camera_selection(fuse_cameras, reference_camera))
     for name, reason in report.failures:
         console.print(f"  [red]{name}[/red]: {reason}", highlight=False)
     total = len(report.folders) + len(report.failures)

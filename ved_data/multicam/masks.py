@@ -2,27 +2,28 @@
 
 Landmarks are detected in the reference camera only (the gripper frames and the CER are posed
 there), so an extra camera's mask is made from the reference's results carried into it with the
-extrinsics, in two complementary ways, and their union is kept:
+extrinsics. Two ways were measured (tests/test_multicam.py's two-camera episode, second view 40°
+round, 10 frames, ground truth from the renderer):
 
 1. **The depth-region mask in that camera** (`ved_data.perception.masks.embodiment_mask`), with
    the reference's 3-D landmarks transformed into the camera and projected for their pixels. It
    grows over *this* camera's depth and colour, so it covers the sides of the hand and arm the
-   reference never saw (the back of the hand, the far side of the forearm) and traces the arm to
-   where it leaves this view: what a projected mask cannot do.
-2. **The reference mask projected** (`projected_reference_mask`): the reference's masked pixels,
-   deprojected with their depth, moved into the camera and kept where this camera sees a surface
-   at that depth (within `depth_agreement_m`; an arm point hidden behind the held object in this
-   view must not mask the object), closed over the gaps between splatted points. It catches
-   what (1) misses when few landmarks are visible in this view (no seed agrees with its depth)
-   and needs no landmarks at all on frames whose mask was borrowed from neighbours.
+   reference never saw and traces the arm to where it leaves this view, and it keeps its own
+   grasp-zone rule: the held object stays. Misses 0.7 % of the hand's pixels (1-2 px at its
+   outline), masks 3.6 % of the held object's pixels.
+2. **The reference mask projected** (`projected_reference_mask`): the reference's masked pixels
+   deprojected, moved into the camera, kept where this camera sees a surface at that depth,
+   closed over the gaps. Alone it misses 13 % of the hand (the sides the reference never saw);
+   added to (1) it halves (1)'s misses but masks 63 % of the held object: the reference's mask
+   margin, seen from another side, lands on the object (the worse failure: it deletes task geometry).
 
-(1) alone fails when the hand is mostly hidden from this camera; (2) alone leaves the surfaces
-only this camera sees (measured in tests/test_multicam.py: no ground-truth hand pixel of the
-second view survives the union). With a mask backend other than depth_region (precomputed, SAM2)
-only (2) is made: those backends have no masks for extra cameras.
+So (1) is used, and (2) only where (1) finds nothing (no landmark of this view seeds the fill,
+e.g. the hand hidden from this camera, or a frame whose reference mask was borrowed from its
+neighbours because it has no landmarks). With a mask backend other than depth_region
+(precomputed, SAM2) only (2) is made: those backends have no masks for extra cameras.
 
 The extra camera's frame is the one nearest in time (within half a frame period): the hand may
-have moved a little since the reference frame; the reference mask's dilation margin covers that.
+have moved a little since the reference frame; the mask's dilation margin covers that.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ logger = logging.getLogger(__name__)
 
 CAMERA_MASKS_FILE = "masks_{name}.bin"
 SCRATCH_FILE = "masks-{name}-scratch.npy"
+DEPTH_REGION = "depth_region"  # MaskInfo.method of a mask grown from seeds (not a fallback)
 
 
 @dataclass(frozen=True)
@@ -102,7 +104,8 @@ def write_camera_masks(output: Path, ingest_dir: Path, meta: CaptureMeta, frames
     for every extra camera into `output`, from the reference masks already written there.
 
     `mask_config`: the depth-region mask's settings, or None when the recipe uses another backend
-    (then only the projected reference mask is made). Returns counters per camera.
+    (then only the projected reference mask is made). Returns counters per camera (how many
+    frames took which mask).
     """
     ref_intrinsics = meta.camera.intrinsics()
     counts: Counter = Counter()
@@ -117,18 +120,21 @@ def write_camera_masks(output: Path, ingest_dir: Path, meta: CaptureMeta, frames
             if pair is None:
                 continue
             color, depth = pair
-            mask = np.zeros(intrinsics.shape, dtype=bool)
-            if ref_mask.any():
-                index = int(frames["frame_index"][row])
-                ref_depth = read_depth_raw(Path(frames["depth_path"][row]), index).astype(np.float32) * np.float32(meta.depth_scale)
-                mask |= projected_reference_mask(ref_mask, ref_depth, ref_intrinsics, T_cam_ref, depth, intrinsics, config)
-                counts[f"camera_{camera.name}_mask_projected"] += 1
+            mask = None
             landmarks = np.asarray(hands["landmarks_cam"][row], dtype=np.float64)
             if mask_config is not None and np.isfinite(landmarks).all(axis=1).any():
                 pixels, points = camera_landmarks(landmarks, T_cam_ref, intrinsics)
                 region, info = embodiment_mask(depth, pixels, points, K, mask_config, color=color)
-                mask |= region
-                counts[f"camera_{camera.name}_mask_{info.method}"] += 1
+                if info.method == DEPTH_REGION:
+                    mask = region
+                    counts[f"camera_{camera.name}_mask_depth_region"] += 1
+            if mask is None:
+                mask = np.zeros(intrinsics.shape, dtype=bool)
+                if ref_mask.any():
+                    index = int(frames["frame_index"][row])
+                    ref_depth = read_depth_raw(Path(frames["depth_path"][row]), index).astype(np.float32) * np.float32(meta.depth_scale)
+                    mask = projected_reference_mask(ref_mask, ref_depth, ref_intrinsics, T_cam_ref, depth, intrinsics, config)
+                    counts[f"camera_{camera.name}_mask_projected"] += 1
             store[row] = mask
         store.write(output / CAMERA_MASKS_FILE.format(name=camera.name))
         counts[f"camera_{camera.name}_mask_px_mean"] = int(store.areas().sum() / max(1, int((store.areas() > 0).sum())))

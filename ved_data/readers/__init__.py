@@ -14,7 +14,16 @@ from typing import Callable
 
 from ved_data.errors import CaptureError
 from ved_data.readers import azure_kinect, folder, realsense, rise, rosbag
-from ved_data.readers.base import CaptureReader
+from ved_data.readers.base import CameraSelection, CaptureReader
+
+
+@dataclass(frozen=True)
+class MultiCameraReading:
+    """How a format reads a recording with several cameras as one multi-camera episode (`--fuse-cameras`)."""
+
+    sources: Callable[[Path], list[Path]]  # one path per multi-camera episode
+    episode_name: Callable[[Path], str]
+    open: Callable[[Path, str | None], CaptureReader]  # (source, reference camera or None)
 
 
 @dataclass(frozen=True)
@@ -25,15 +34,19 @@ class ReaderFormat:
     open: Callable[..., CaptureReader]
     takes_topics: bool = False
     episode_name: Callable[[Path], str] = lambda source: source.stem if source.is_file() else source.name
+    multi_camera: MultiCameraReading | None = None  # formats that can fuse a recording's cameras into one episode
 
 
 FORMATS: dict[str, ReaderFormat] = {
     f.name: f
     for f in (
-        ReaderFormat(folder.FORMAT, folder.detect, folder.sources, folder.open_reader),
+        ReaderFormat(folder.FORMAT, folder.detect, folder.sources, folder.open_reader,
+                     multi_camera=MultiCameraReading(folder.sources, lambda source: Path(source).name, folder.open_multi_camera)),
         ReaderFormat(realsense.FORMAT, realsense.detect, realsense.sources, realsense.open_reader),
         ReaderFormat(azure_kinect.FORMAT, azure_kinect.detect, azure_kinect.sources, azure_kinect.open_reader),
-        ReaderFormat(rise.FORMAT, rise.detect, rise.sources, rise.open_reader, episode_name=rise.episode_name),
+        ReaderFormat(rise.FORMAT, rise.detect, rise.sources, rise.open_reader, episode_name=rise.episode_name,
+                     multi_camera=MultiCameraReading(rise.episode_sources, rise.multi_camera_episode_name,
+                                                     rise.RiseMultiCameraReader)),
         ReaderFormat(rosbag.FORMAT_ROS2, rosbag.detect_ros2, rosbag.sources_ros2, rosbag.RosBagReader, takes_topics=True),
         ReaderFormat(rosbag.FORMAT_ROS1, rosbag.detect_ros1, rosbag.sources_ros1, rosbag.RosBagReader, takes_topics=True),
     )
@@ -62,5 +75,10 @@ def resolve_format(path: Path, fmt: str | None) -> ReaderFormat:
     return FORMATS[fmt]
 
 
-def open_reader(source: Path, fmt: ReaderFormat, topics: dict[str, str] | None = None) -> CaptureReader:
+def open_reader(source: Path, fmt: ReaderFormat, topics: dict[str, str] | None = None,
+                cameras: CameraSelection | None = None) -> CaptureReader:
+    if cameras is not None and cameras.fuse:
+        if fmt.multi_camera is None:
+            raise CaptureError(f"{fmt.name} recordings hold one camera each: cameras cannot be fused", path=source)
+        return fmt.multi_camera.open(source, cameras.reference)
     return fmt.open(source, topics) if fmt.takes_topics else fmt.open(source)

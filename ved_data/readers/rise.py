@@ -2,7 +2,7 @@
 
 ```
 <task>/calib/<calib timestamp>/intrinsics.npy   # {serial: 3x3 or 3x4 K}, a pickled dict
-<task>/calib/<calib timestamp>/extrinsics.npy   # {serial: 4x4}, kept as provenance only
+<task>/calib/<calib timestamp>/extrinsics.npy   # {serial: 4x4 marker -> camera}; fusing cameras uses it
 <task>/train/<episode>/timestamp.txt            # which calib timestamp this episode uses
 <task>/train/<episode>/metadata.json            # optional; frames after `finish_time` are cut, as RISE does
 <task>/train/<episode>/cam_<serial>/color/<ms>.png
@@ -14,8 +14,14 @@ depth is millimetres, except for serials starting with `f` (RealSense L515), who
 in quarter millimetres (RISE's `scale = 4000`). RISE reads no distortion (the images are the
 RealSense's rectified streams). The calibration files are pickled NumPy dicts and are loaded
 with `allow_pickle=True` as RISE loads them: read only recordings you trust. An episode with
-several cameras becomes one episode per camera (`<episode>_cam_<serial>`); fusing them is not
-done here. An episode whose cameras differ from those of most episodes beside it fails alone.
+several cameras becomes one episode per camera (`<episode>_cam_<serial>`), or, with
+`CameraSelection(fuse=True)` (`--fuse-cameras`, `--reference-camera SERIAL`), one multi-camera
+episode (`RiseMultiCameraReader`): the reference camera (default: the first serial in sorted
+order) is the episode's camera, the others its extra cameras, with `T_ref_camera = E_ref @
+inv(E_cam)` from `extrinsics.npy`. RISE's own projector reads `extrinsics[serial]` as the map from
+the calibration marker's frame into the camera's ("cam_to_markers", in its inverted naming),
+which is what that formula assumes. All cameras' timestamps count from the reference camera's
+first frame. An episode whose cameras differ from those of most episodes beside it fails alone.
 """
 
 from __future__ import annotations
@@ -23,13 +29,13 @@ from __future__ import annotations
 import json
 from collections import Counter
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
 
 import numpy as np
 
 from ved_data.capture import CameraModel, read_color, read_depth_raw
 from ved_data.errors import CaptureError
-from ved_data.readers.base import Frame, StreamCalibration, require
+from ved_data.readers.base import ExtraStream, Frame, StreamCalibration, require
 
 FORMAT = "rise"
 CAMERA_PREFIX = "cam_"
@@ -135,8 +141,9 @@ class RiseReader:
             extra["rise_calib_extrinsics"] = self.extrinsics
         return StreamCalibration(camera, scale, fps, extra)
 
-    def frames(self) -> Iterator[Frame]:
-        first = self.stamps[0]
+    def frames(self, origin_ms: int | None = None) -> Iterator[Frame]:
+        """Frames in time order; timestamps count from `origin_ms` (default: this camera's first frame)."""
+        first = self.stamps[0] if origin_ms is None else origin_ms
         for index, stamp_ms in enumerate(self.stamps):
             yield Frame(timestamp=(stamp_ms - first) / 1000.0, depth=read_depth_raw(self.depths[stamp_ms], index),
                         color=read_color(self.colors[stamp_ms], index))
@@ -145,8 +152,62 @@ class RiseReader:
 open_reader = RiseReader
 
 
-def write_episode(reader, task_root: Path, episode: str, serial: str, calib_stamp: str = "1700000000000") -> Path:
-    """Write any reader's frames in the RISE layout (for RISE users and for the round-trip tests)."""
+def episode_sources(path: Path) -> list[Path]:
+    """One source per episode (all its cameras): the multi-camera reading."""
+    return _episodes(Path(path))
+
+
+def multi_camera_episode_name(source: Path) -> str:
+    return Path(source).name
+
+
+class RiseMultiCameraReader:
+    """A RISE episode with all its cameras as one multi-camera episode (see the module docstring)."""
+
+    def __init__(self, source: Path, reference: str | None = None):
+        self.source = Path(source)  # <episode>
+        self.name = self.source.name
+        cameras = _cameras(self.source)
+        serials = [c.name.removeprefix(CAMERA_PREFIX) for c in cameras]
+        require(bool(serials), "no cam_<serial> folders", self.source)
+        reference = reference if reference is not None else serials[0]
+        require(reference in serials, f"reference camera {reference} is not a camera of this episode "
+                f"(it has {', '.join(serials)})", self.source)
+        self.reference_serial = reference
+        self.readers = {serial: RiseReader(camera) for serial, camera in zip(serials, cameras)}
+        stamp = (self.source / "timestamp.txt").read_text().strip()
+        extrinsics_file = _calib_root(self.source) / stamp / "extrinsics.npy"
+        missing = [serial for serial, reader in self.readers.items() if reader.extrinsics is None]
+        require(not missing, f"missing extrinsics: {extrinsics_file} has no entry for camera(s) {', '.join(missing)} "
+                "(fusing cameras needs every camera's extrinsics; without --fuse-cameras each camera becomes its "
+                "own episode)", extrinsics_file)
+        E_ref = np.asarray(self.readers[reference].extrinsics)
+        self.T_ref_camera = {serial: (E_ref @ np.linalg.inv(np.asarray(reader.extrinsics))).tolist()
+                             for serial, reader in self.readers.items() if serial != reference}
+        self.origin_ms = self.readers[reference].stamps[0]
+
+    def calibration(self) -> StreamCalibration:
+        calibration = self.readers[self.reference_serial].calibration()
+        calibration.extra["camera_name"] = self.reference_serial
+        return calibration
+
+    def frames(self) -> Iterator[Frame]:
+        return self.readers[self.reference_serial].frames()
+
+    def extra_cameras(self) -> list[ExtraStream]:
+        def stream(reader: RiseReader) -> Callable[[], Iterator[Frame]]:
+            return lambda: reader.frames(self.origin_ms)
+
+        return [ExtraStream(serial, reader.calibration(), self.T_ref_camera[serial], stream(reader))
+                for serial, reader in self.readers.items() if serial != self.reference_serial]
+
+
+def write_episode(reader, task_root: Path, episode: str, serial: str, calib_stamp: str = "1700000000000",
+                  extrinsics: np.ndarray | None = None) -> Path:
+    """Write any reader's frames in the RISE layout (for RISE users and for the round-trip tests).
+
+    Called once per camera of an episode; `extrinsics` (4x4, marker -> this camera) is added to the
+    calibration's `extrinsics.npy`."""
     import cv2
 
     calibration = reader.calibration()
@@ -156,6 +217,10 @@ def write_episode(reader, task_root: Path, episode: str, serial: str, calib_stam
     K = np.array([[cam.fx, 0, cam.cx], [0, cam.fy, cam.cy], [0, 0, 1]])
     table = np.load(calib / "intrinsics.npy", allow_pickle=True).item() if (calib / "intrinsics.npy").is_file() else {}
     np.save(calib / "intrinsics.npy", np.array(table | {serial: K}, dtype=object), allow_pickle=True)
+    if extrinsics is not None:
+        path = calib / "extrinsics.npy"
+        known = np.load(path, allow_pickle=True).item() if path.is_file() else {}
+        np.save(path, np.array(known | {serial: np.asarray(extrinsics, dtype=np.float64)}, dtype=object), allow_pickle=True)
     folder = task_root / "train" / episode
     camera = folder / f"{CAMERA_PREFIX}{serial}"
     (camera / "color").mkdir(parents=True)
