@@ -7,6 +7,8 @@ camera's clock 13 ms behind and its last frames too late to pair; run through th
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -23,7 +25,7 @@ from ved_data.geometry.camera import deproject_depth, project_points
 from ved_data.geometry.pointcloud import canonical_scene_cloud
 from ved_data.geometry.voxel import WorkspaceBox
 from ved_data.multicam.fusion import CameraView, fused_scene_cloud
-from ved_data.multicam.masks import transform_points
+from ved_data.multicam.geometry import transform_points
 from ved_data.multicam.pairing import PairingConfig, nearest_frames
 from ved_data.recipe import load_recipe
 from ved_data.stages.base import RunOptions
@@ -160,7 +162,7 @@ def test_the_fused_cloud_agrees_with_each_cameras_own_cloud(two_camera) -> None:
             moved, _ = fused_scene_cloud([CameraView(side_color, side_depth, side, side_mask, transform)], WORKSPACE, VOXEL)
             near[name].append(ref_tree.query(above_table(moved))[0] < 2 * VOXEL)
     right, inverted = np.concatenate(near["right"]).mean(), np.concatenate(near["inverted"]).mean()
-    assert right > 0.4 and inverted < 0.02, (right, inverted)  # measured ~0.55 and 0.00
+    assert right > 0.4 and inverted < 0.02, (right, inverted)  # measured 0.53 and 0.00
 
 
 def test_no_hand_or_arm_region_of_the_second_view_survives(two_camera) -> None:
@@ -180,8 +182,8 @@ def test_no_hand_or_arm_region_of_the_second_view_survives(two_camera) -> None:
         assert not missed.any() or outline[missed].max() <= 5, f"frame {frame}: a hand region survives"
         hand_px, missed_px = hand_px + hand.sum(), missed_px + missed.sum()
         object_px, object_masked = object_px + held[frame].sum(), object_masked + (held[frame] & side_mask).sum()
-    assert missed_px < 0.01 * hand_px  # measured 0.7 %
-    assert object_masked < 0.15 * object_px  # measured 3.6 %
+    assert missed_px < 0.01 * hand_px  # measured 0.66 %
+    assert object_masked < 0.15 * object_px  # measured 4.0 %
 
 
 def test_the_export_names_the_reference_camera_and_the_extrinsics(two_camera) -> None:
@@ -263,3 +265,95 @@ def test_a_camera_with_no_frame_within_the_tolerance_fails_its_episode_alone(tmp
     assert by_name["good"].failed is None
     counters = _outcome(by_name["good"], "ingest").counters
     assert counters["camera_wrist_unpaired"] == 0 and counters["extra_cameras"] == 1
+
+
+# --- RISE: a multi-camera episode read as one episode ------------------------------------------------
+
+FRONT, SIDE = "104122061850", "104122062011"  # sorted: FRONT is the default reference
+
+
+class _StreamAsReader:
+    """An extra camera's stream as a reader (the RISE writer writes one reader per camera)."""
+
+    def __init__(self, stream, source: Path):
+        self.stream, self.source, self.name = stream, source, stream.name
+
+    def calibration(self):
+        return self.stream.calibration
+
+    def frames(self):
+        return self.stream.frames()
+
+
+def _rise_task(folder: Path, task: Path) -> np.ndarray:
+    """Write the two-camera episode in the RISE layout, extrinsics as RISE keeps them (marker -> camera);
+    returns T_ref_camera of the second camera."""
+    from ved_data.readers.folder import FolderReader
+    from ved_data.readers.rise import write_episode as write_rise
+
+    reference = FolderReader(folder)
+    [stream] = reference.extra_cameras()
+    T = np.asarray(stream.T_ref_camera)
+    E_front = np.eye(4)
+    E_front[:3, :3] = cv2.Rodrigues(np.array([0.3, -1.1, 0.4]))[0]
+    E_front[:3, 3] = [0.2, -0.4, 1.1]
+    write_rise(reference, task, EPISODE, FRONT, extrinsics=E_front)
+    write_rise(_StreamAsReader(stream, folder), task, EPISODE, SIDE, extrinsics=np.linalg.inv(T) @ E_front)
+    return T
+
+
+def test_a_rise_multi_camera_episode_converts_to_one_episode_with_its_extrinsics(tmp_path: Path) -> None:
+    from ved_data.readers.base import CameraSelection
+    from ved_data.readers.convert import convert_input
+
+    folder = write_two_camera_episode(tmp_path / "two" / EPISODE)
+    task = tmp_path / "task"
+    T = _rise_task(folder, task)
+    split = convert_input(task, tmp_path / "split")  # the default stays one episode per camera
+    assert sorted(p.name for p in split.folders) == [f"{EPISODE}_cam_{FRONT}", f"{EPISODE}_cam_{SIDE}"]
+
+    fused = convert_input(task, tmp_path / "fused", cameras=CameraSelection(fuse=True))
+    assert not fused.failures
+    [out] = fused.folders
+    episode = open_episode(out)
+    assert out.name == EPISODE and episode.meta.camera_name == FRONT
+    [camera] = episode.extra_cameras
+    assert camera.name == SIDE
+    np.testing.assert_allclose(camera.meta.T_ref_camera, T, atol=1e-9)
+    np.testing.assert_allclose(camera.timestamps - episode.timestamps, CLOCK_OFFSET_S, atol=1e-6)  # one clock
+    source = folder / "cameras" / SECOND_CAMERA
+    for index in (0, 7):
+        np.testing.assert_array_equal(read_color(camera.color_paths[index]), read_color(source / "color" / f"{index:06d}.png"))
+        np.testing.assert_array_equal(read_depth_raw(camera.depth_paths[index]), read_depth_raw(source / "depth" / f"{index:06d}.png"))
+    report = run_stages([out], tmp_path / "ws", ["ingest"])
+    assert _outcome(report.episodes[0], "ingest").counters[f"camera_{SIDE}_unpaired"] == 0
+
+    other = convert_input(task, tmp_path / "other", cameras=CameraSelection(fuse=True, reference=SIDE))
+    flipped = open_episode(other.folders[0])
+    assert flipped.meta.camera_name == SIDE and flipped.extra_cameras[0].name == FRONT
+    np.testing.assert_allclose(flipped.extra_cameras[0].meta.T_ref_camera, np.linalg.inv(T), atol=1e-9)
+
+
+def test_rise_fusion_from_the_cli_and_its_errors_naming_the_camera(tmp_path: Path) -> None:
+    from ved_data.readers.base import CameraSelection
+    from ved_data.readers.convert import convert_input
+
+    folder = write_two_camera_episode(tmp_path / "two" / EPISODE)
+    task = tmp_path / "task"
+    _rise_task(folder, task)
+    cli = subprocess.run([str(Path(sys.executable).with_name("ved-data")), "convert", str(task), str(tmp_path / "cli"),
+                          "--reference-camera", SIDE], capture_output=True, text=True, timeout=300)
+    assert cli.returncode == 0, cli.stderr
+    assert open_episode(tmp_path / "cli" / EPISODE).meta.camera_name == SIDE  # --reference-camera implies fusing
+    unknown = convert_input(task, tmp_path / "unknown", cameras=CameraSelection(fuse=True, reference="999"))
+    [(name, reason)] = unknown.failures
+    assert name == EPISODE and f"reference camera 999 is not a camera of this episode (it has {FRONT}, {SIDE})" in reason
+    [calib] = (task / "calib").iterdir()
+    table = np.load(calib / "extrinsics.npy", allow_pickle=True).item()
+    np.save(calib / "extrinsics.npy", np.array({FRONT: table[FRONT]}, dtype=object), allow_pickle=True)
+    missing = convert_input(task, tmp_path / "missing", cameras=CameraSelection(fuse=True))
+    [(name, reason)] = missing.failures
+    assert f"missing extrinsics: {calib / 'extrinsics.npy'} has no entry for camera(s) {SIDE}" in reason
+    assert not missing.folders and not any((tmp_path / "missing").iterdir())
+    with pytest.raises(CaptureError, match="ros2 recordings hold one camera each"):
+        convert_input(task, tmp_path / "ros", fmt="ros2", cameras=CameraSelection(fuse=True))

@@ -6,7 +6,7 @@ voxel grid (anchored at the workspace's min corner, `ved_data.geometry.voxel`) a
 to the union, so a surface seen by two cameras gives one voxel, not two offset copies. The CER
 is then appended as for one camera (it is posed in the reference frame already).
 
-This is the plain path (a point list per camera, `voxel_downsample`), not the one-camera frame
+This is the plain path (a point list per camera, `voxel_average_columns`), not the one-camera frame
 path of `canonical_scene_cloud`, whose crop and grid tables assume one camera at the grid's
 frame. With the reference camera alone it gives the same voxels (tests/test_multicam.py).
 """
@@ -27,9 +27,9 @@ from ved_data.capture import CaptureMeta
 from ved_data.errors import StageError
 from ved_data.export.lerobot_features import LABEL_CER, LABEL_SCENE
 from ved_data.geometry.camera import CameraIntrinsics, deproject_depth
-from ved_data.geometry.voxel import WorkspaceBox, voxel_downsample
-from ved_data.multicam.frames import CameraFrames, load_cameras
-from ved_data.multicam.masks import CAMERA_MASKS_FILE, transform_points
+from ved_data.geometry.voxel import WorkspaceBox, voxel_average_columns
+from ved_data.multicam.frames import CAMERA_MASKS_FILE, CameraFrames, load_cameras
+from ved_data.multicam.geometry import transform_points
 
 COLOR_SCALE = 255.0
 
@@ -46,15 +46,23 @@ class CameraView:
     T_ref_camera: np.ndarray
 
 
-def camera_points(view: CameraView) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 3) float64 points in the reference frame and (N, 3) float64 colours in [0, 1] of the
-    view's pixels with a reading and outside its mask (no crop yet: the crop is in the reference frame)."""
+def camera_points(view: CameraView, workspace: WorkspaceBox) -> tuple[np.ndarray, ...]:
+    """x, y, z (N,) float64 in the reference frame and r, g, b (N,) uint8 of the view's pixels with a
+    reading, outside its mask and inside the workspace (the crop is in the reference frame)."""
     points = deproject_depth(np.asarray(view.depth_m, dtype=np.float32), view.intrinsics).reshape(-1, 3)
     keep = points[:, 2] > 0  # NaN fails too
     if view.mask_remove is not None:
         keep &= ~view.mask_remove.reshape(-1)
-    colors = view.color.reshape(-1, 3)[keep].astype(np.float64) / COLOR_SCALE
-    return transform_points(np.asarray(view.T_ref_camera, dtype=np.float64), points[keep]), colors
+    pixels = np.flatnonzero(keep)
+    points = points[pixels]
+    T = np.asarray(view.T_ref_camera, dtype=np.float64)
+    if not np.array_equal(T, np.eye(4)):  # the reference camera's own points need no transform
+        points = transform_points(T, points)
+    x, y, z = (np.ascontiguousarray(points[:, axis]) for axis in range(3))
+    lo, hi = workspace.min_array, workspace.max_array
+    inside = np.flatnonzero((x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]) & (z >= lo[2]) & (z <= hi[2]))
+    colors = view.color.reshape(-1, 3)[pixels[inside]]
+    return x[inside], y[inside], z[inside], colors[:, 0], colors[:, 1], colors[:, 2]
 
 
 def fused_scene_cloud(views: list[CameraView], workspace: WorkspaceBox, voxel_size: float
@@ -62,13 +70,14 @@ def fused_scene_cloud(views: list[CameraView], workspace: WorkspaceBox, voxel_si
     """Every view's points in the reference frame, cropped to `workspace` and voxelized once.
 
     Returns (M, 3) float32 xyz and (M, 3) float32 rgb in [0, 1], rows sorted by voxel key, as
-    `canonical_scene_cloud` returns them for one camera.
+    `canonical_scene_cloud` returns them for one camera (colour means taken on 0-255, then scaled, as it does).
     """
-    parts = [camera_points(view) for view in views]
-    xyz = np.concatenate([p[0] for p in parts]) if parts else np.zeros((0, 3))
-    rgb = np.concatenate([p[1] for p in parts]) if parts else np.zeros((0, 3))
-    inside = workspace.contains(xyz)
-    return voxel_downsample(xyz[inside], rgb[inside], voxel_size, workspace.min_array)
+    parts = [camera_points(view, workspace) for view in views]
+    if not parts:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
+    x, y, z, r, g, b = (np.concatenate([part[i] for part in parts]) for i in range(6))
+    xyz, rgb = voxel_average_columns(x, y, z, (r, g, b), voxel_size, workspace.min_array)
+    return xyz.astype(np.float32), (rgb * (1.0 / COLOR_SCALE)).astype(np.float32)
 
 
 def with_scene(frame: CanonicalFrame, xyz: np.ndarray, rgb: np.ndarray) -> CanonicalFrame:

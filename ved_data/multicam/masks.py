@@ -9,8 +9,8 @@ round, 10 frames, ground truth from the renderer):
    the reference's 3-D landmarks transformed into the camera and projected for their pixels. It
    grows over *this* camera's depth and colour, so it covers the sides of the hand and arm the
    reference never saw and traces the arm to where it leaves this view, and it keeps its own
-   grasp-zone rule: the held object stays. Misses 0.7 % of the hand's pixels (1-2 px at its
-   outline), masks 3.6 % of the held object's pixels.
+   grasp-zone rule: the held object stays. Misses 0.7 % of the hand's pixels (all within 4 px of its
+   outline), masks 4 % of the held object's pixels.
 2. **The reference mask projected** (`projected_reference_mask`): the reference's masked pixels
    deprojected, moved into the camera, kept where this camera sees a surface at that depth,
    closed over the gaps. Alone it misses 13 % of the hand (the sides the reference never saw);
@@ -39,13 +39,13 @@ import numpy as np
 from ved_data import artifacts
 from ved_data.capture import CaptureMeta, read_depth_raw
 from ved_data.geometry.camera import CameraIntrinsics, deproject_depth, project_points
-from ved_data.multicam.frames import load_cameras
+from ved_data.multicam.frames import CAMERA_MASKS_FILE, load_cameras
+from ved_data.multicam.geometry import transform_points
 from ved_data.perception.mask_codec import PackedMaskStore
 from ved_data.perception.masks import MaskConfig, embodiment_mask
 
 logger = logging.getLogger(__name__)
 
-CAMERA_MASKS_FILE = "masks_{name}.bin"
 SCRATCH_FILE = "masks-{name}-scratch.npy"
 DEPTH_REGION = "depth_region"  # MaskInfo.method of a mask grown from seeds (not a fallback)
 
@@ -60,11 +60,6 @@ class CameraMaskConfig:
     projection_closing_px: int = 5
     """Square kernel that closes the gaps between splatted points (a reference pixel covers a
     different footprint in another view) and adds a small margin."""
-
-
-def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(N, 3) points mapped by the 4x4 rigid transform T."""
-    return points @ T[:3, :3].T + T[:3, 3]
 
 
 def camera_landmarks(landmarks_ref: np.ndarray, T_cam_ref: np.ndarray, intrinsics: CameraIntrinsics

@@ -156,7 +156,7 @@ class IngestStage(Stage):
         )
         (ctx.output / artifacts.CAPTURE_COPY).write_text(episode.meta.model_dump_json(indent=2))
         if episode.extra_cameras:
-            from ved_data.multicam.frames import validate_camera_headers, write_camera_tables
+            from ved_data.multicam.ingest import validate_camera_headers, write_camera_tables
 
             validate_camera_headers(episode)
             for name, value in write_camera_tables(episode, colour_rows, ctx.output).items():

@@ -12,7 +12,8 @@ Hard conditions of real captures (a forearm not depth-connected to the hand, a s
 object, overexposed skin, invalid/flying depth on the arm's silhouette, an arm entering from the
 border) are switched on per episode with `SynthEpisodeConfig(conditions=Conditions(...))`; see
 synth/conditions.py. `write_static_camera_episode` writes a small cached static-camera episode
-for tests (synth/static_camera.py).
+for tests (synth/static_camera.py); `write_two_camera_episode` the same scene seen by a second camera too
+(synth/multiview.py; `render_episode(config, T_ref_view=T)` renders any other pose).
 """
 
 from ved_data.synth.conditions import CONDITION_NAMES, Conditions
