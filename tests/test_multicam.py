@@ -328,6 +328,13 @@ def test_a_rise_multi_camera_episode_converts_to_one_episode_with_its_extrinsics
     report = run_stages([out], tmp_path / "ws", ["ingest"])
     assert _outcome(report.episodes[0], "ingest").counters[f"camera_{SIDE}_unpaired"] == 0
 
+    # `ingest --fuse-cameras` converts it into the workspace and runs the stages with both cameras.
+    assert api.count_episodes(task, None, CameraSelection(fuse=True)) == 1
+    ingested = api.ingest(task, "pour_balls", tmp_path / "ws-rise", jobs=1, cameras=CameraSelection(fuse=True))
+    [fused_episode] = ingested.episodes
+    assert fused_episode.episode == EPISODE and fused_episode.failed is None
+    assert (fused_episode.artifact("masks")[0] / f"masks_{SIDE}.bin").is_file()
+
     other = convert_input(task, tmp_path / "other", cameras=CameraSelection(fuse=True, reference=SIDE))
     flipped = open_episode(other.folders[0])
     assert flipped.meta.camera_name == SIDE and flipped.extra_cameras[0].name == FRONT
