@@ -56,6 +56,14 @@ def readers(as_json: bool = JsonOpt) -> None:
     _show("bench readers", bench_readers(), as_json)
 
 
+@bench_app.command("multicam")
+def multicam(as_json: bool = JsonOpt) -> None:
+    """Several cameras: second-view mask coverage against ground truth, points the second camera adds, fusion cost."""
+    from ved_data.bench.multicam import bench_multicam
+
+    _show("bench multicam", bench_multicam(), as_json)
+
+
 @bench_app.command("retarget")
 def retarget(
     episodes: int = typer.Option(4), frames: int = typer.Option(36),

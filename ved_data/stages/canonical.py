@@ -5,6 +5,8 @@ removed, cropped to the workspace and voxelized on the workspace-anchored grid; 
 frame's filtered gripper pose and width is appended (label 2, black). The four variants of the
 paper's ablation come from the same ingest: `mask+cer` (the method), `mask`, `cer`, `vanilla`.
 The canonical RGB view for image policies is built alongside (see `ved_data.canonical_view`).
+With extra cameras the scene cloud is fused over all of them in the reference frame
+(`ved_data.multicam.fusion`); the view stays the reference camera's.
 """
 
 from __future__ import annotations

@@ -12,6 +12,9 @@ Ingest also decides which depth frame goes with which colour frame: a capture's 
 `depth_frame_offset`, else the offset edge alignment finds (:mod:`ved_data.perception.stream_sync`;
 recorders that save colour and depth unsynchronized pair them a frame apart). The frame table
 holds the pairs, so every later stage reads them; frames left without a partner are dropped.
+
+A capture with extra cameras (`capture.json` `cameras`) also gets one frame table per camera,
+each reference frame paired with that camera's frame nearest in time (`ved_data.multicam`).
 """
 
 from __future__ import annotations
