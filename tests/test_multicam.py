@@ -267,6 +267,19 @@ def test_a_camera_with_no_frame_within_the_tolerance_fails_its_episode_alone(tmp
     assert counters["camera_wrist_unpaired"] == 0 and counters["extra_cameras"] == 1
 
 
+def test_converting_the_projects_own_layout_keeps_its_extra_cameras(tmp_path: Path) -> None:
+    from ved_data.readers.convert import convert_input
+
+    folder = write_two_camera_episode(tmp_path / "raw" / EPISODE)
+    report = convert_input(tmp_path / "raw", tmp_path / "copy", fmt="folder")
+    source, copy = open_episode(folder), open_episode(report.folders[0])
+    assert copy.meta.camera_name == "front" and [c.name for c in copy.extra_cameras] == [SECOND_CAMERA]
+    assert copy.meta.cameras[0].T_ref_camera == source.meta.cameras[0].T_ref_camera
+    np.testing.assert_allclose(copy.extra_cameras[0].timestamps, source.extra_cameras[0].timestamps)
+    np.testing.assert_array_equal(read_depth_raw(copy.extra_cameras[0].depth_paths[4]),
+                                  read_depth_raw(source.extra_cameras[0].depth_paths[4]))
+
+
 # --- RISE: a multi-camera episode read as one episode ------------------------------------------------
 
 FRONT, SIDE = "104122061850", "104122062011"  # sorted: FRONT is the default reference

@@ -132,6 +132,7 @@ def write_camera_masks(output: Path, ingest_dir: Path, meta: CaptureMeta, frames
                     counts[f"camera_{camera.name}_mask_projected"] += 1
             store[row] = mask
         store.write(output / CAMERA_MASKS_FILE.format(name=camera.name))
-        counts[f"camera_{camera.name}_mask_px_mean"] = int(store.areas().sum() / max(1, int((store.areas() > 0).sum())))
+        areas = store.areas()
+        counts[f"camera_{camera.name}_mask_px_mean"] = int(areas.sum() / max(1, int((areas > 0).sum())))
         store.close()
     return dict(counts)
