@@ -32,6 +32,7 @@ from ved_data.multicam.frames import CAMERA_MASKS_FILE, CameraFrames, load_camer
 from ved_data.multicam.geometry import transform_points
 
 COLOR_SCALE = 255.0
+REFERENCE = ""  # the reference camera's key among the mask streams (no extra camera has an empty name)
 
 
 @dataclass(frozen=True)
@@ -91,41 +92,50 @@ def with_scene(frame: CanonicalFrame, xyz: np.ndarray, rgb: np.ndarray) -> Canon
 
 
 class CameraFusion:
-    """The canonical stage's multi-camera step: per kept reference row (in increasing order), the
-    fused scene cloud of the reference frame and every extra camera paired with it."""
+    """The canonical stage's multi-camera step: per kept reference row, in increasing order, the
+    fused scene cloud of the reference frame and every extra camera paired with it.
+
+    It reads every camera's mask stream itself (the reference's `masks.bin` included), so the
+    stage calls it with the reference's decoded frame and its canonical frame only, from its one
+    in-order loop over written frames (whatever computes those frames, a thread pool included).
+    """
 
     def __init__(self, ingest_dir: Path, masks_dir: Path, meta: CaptureMeta, settings: FrameSettings):
         self.cameras: list[CameraFrames] = load_cameras(ingest_dir, meta)
         self.settings = settings
         self.counts: Counter = Counter()
-        self._masks: dict[str, Iterator[np.ndarray]] = {}
+        self._streams: dict[str, Iterator[np.ndarray]] = {}
         self._rows: dict[str, int] = {}
+        self._current: dict[str, np.ndarray] = {}
         if settings.remove_embodiment:
-            for camera in self.cameras:
-                path = masks_dir / CAMERA_MASKS_FILE.format(name=camera.name)
+            paths = {REFERENCE: masks_dir / artifacts.MASKS_FILE}
+            paths |= {camera.name: masks_dir / CAMERA_MASKS_FILE.format(name=camera.name) for camera in self.cameras}
+            for name, path in paths.items():
                 if not path.is_file():
-                    raise StageError(f"{path}: no masks for camera {camera.name} (re-run ingest: the masks stage makes them)")
-                self._masks[camera.name] = artifacts.iter_masks(path)
-                self._rows[camera.name] = -1
+                    raise StageError(f"{path}: no masks for camera {name or 'reference'} (re-run ingest: the masks stage makes them)")
+                self._streams[name] = artifacts.iter_masks(path)
+                self._rows[name] = -1
 
-    def _mask(self, camera: CameraFrames, row: int) -> np.ndarray | None:
+    def _mask(self, name: str, row: int) -> np.ndarray | None:
+        """Camera `name`'s mask of reference row `row` (rows asked in increasing order), None without masks."""
         if not self.settings.remove_embodiment:
             return None
-        stream = self._masks[camera.name]
-        mask = None
-        while self._rows[camera.name] < row:
-            mask = next(stream, None)
+        while self._rows[name] < row:
+            mask = next(self._streams[name], None)
             if mask is None:
-                raise StageError(f"masks of camera {camera.name}: fewer frames than the episode (row {row})")
-            self._rows[camera.name] += 1
-        return mask
+                raise StageError(f"masks of camera {name or 'reference'}: fewer frames than the episode (row {row})")
+            self._current[name] = mask
+            self._rows[name] += 1
+        if self._rows[name] != row:
+            raise StageError(f"fusion asked for row {row} after row {self._rows[name]} (rows must come in order)")
+        return self._current[name]
 
     def fuse(self, row: int, frame: CanonicalFrame, color: np.ndarray, depth_m: np.ndarray,
-             intrinsics: CameraIntrinsics, ref_mask: np.ndarray | None) -> CanonicalFrame:
+             intrinsics: CameraIntrinsics) -> CanonicalFrame:
         """`frame` (the reference camera's canonical frame of `row`) with its scene cloud fused over all cameras."""
-        views = [CameraView(color, depth_m, intrinsics, ref_mask if self.settings.remove_embodiment else None, np.eye(4))]
+        views = [CameraView(color, depth_m, intrinsics, self._mask(REFERENCE, row), np.eye(4))]
         for camera in self.cameras:
-            mask = self._mask(camera, row)
+            mask = self._mask(camera.name, row)
             pair = camera.read(row)
             if pair is None:
                 self.counts[f"frames_without_camera_{camera.name}"] += 1

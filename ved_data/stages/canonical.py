@@ -167,7 +167,7 @@ class CanonicalStage(Stage):
                 frame = canonicalize_frame(color, depth, intrinsics, frame_mask, pose, width, settings,
                                            background, seen, background_depth)
                 if fusion is not None:
-                    frame = fusion.fuse(row, frame, color, depth, intrinsics, frame_mask)
+                    frame = fusion.fuse(row, frame, color, depth, intrinsics)
                 frame_number = int(frames["frame_index"][row])
                 clouds.add(frame_number, frame.points, frame.labels)
                 depth_view_mm = raw_depth_mm = None
