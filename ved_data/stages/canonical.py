@@ -5,6 +5,8 @@ removed, cropped to the workspace and voxelized on the workspace-anchored grid; 
 frame's filtered gripper pose and width is appended (label 2, black). The four variants of the
 paper's ablation come from the same ingest: `mask+cer` (the method), `mask`, `cer`, `vanilla`.
 The canonical RGB view for image policies is built alongside (see `ved_data.canonical_view`).
+With extra cameras the scene cloud is fused over all of them in the reference frame
+(`ved_data.multicam.fusion`); the view stays the reference camera's.
 """
 
 from __future__ import annotations
@@ -147,6 +149,11 @@ class CanonicalStage(Stage):
                 ctx.inputs["masks"], frames["frame_index"], kept, load, intrinsics.shape, options.with_depth)
             ctx.count("background_frames", len(decoded))
 
+        fusion = None
+        if meta.cameras:  # extra cameras: the scene cloud fused over all of them (none in a one-camera capture)
+            from ved_data.multicam.fusion import CameraFusion
+
+            fusion = CameraFusion(ctx.inputs["ingest"], ctx.inputs["masks"], meta, settings)
         kept_set = set(kept.tolist())
         written = 0
 
@@ -172,6 +179,8 @@ class CanonicalStage(Stage):
         with artifacts.CloudWriter(ctx.output / artifacts.CLOUDS_FILE) as clouds, \
                 artifacts.ViewWriter(ctx.output / artifacts.VIEWS_FILE, meta.depth_scale, options.with_depth, options.with_background) as views:
             for row, color, depth, frame in prefetched(canonical_of, kept_frames(), ahead=2 * threads, workers=threads):
+                if fusion is not None:  # in frame order: the fusion reads the other cameras' mask streams in order
+                    frame = fusion.fuse(row, frame, color, depth, intrinsics)
                 frame_number = int(frames["frame_index"][row])
                 clouds.add(frame_number, frame.points, frame.labels)
                 depth_view_mm = raw_depth_mm = None
@@ -185,3 +194,5 @@ class CanonicalStage(Stage):
         if written != len(kept):
             raise StageError(f"{masks_path}: the mask stream holds fewer frames than the episode's {len(frames['frame_index'])}")
         ctx.count("frames", len(kept))
+        for name, value in (fusion.counts.items() if fusion is not None else ()):
+            ctx.count(name, value)
