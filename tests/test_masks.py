@@ -8,6 +8,8 @@ covers the hand, follows the forearm, and leaves the body behind it out.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -306,11 +308,16 @@ def test_the_packed_store_writes_the_same_stream_as_the_stacked_encoder(shape, t
     from ved_data.perception.mask_codec import PackedMaskStore
 
     masks = np.random.default_rng(0).random(shape) > 0.7
-    store = PackedMaskStore(tmp_path / "scratch.npy", *shape)
+    store = PackedMaskStore(tmp_path / "scratch.bits", *shape)
     for t, mask in enumerate(masks):
         store[t] = mask
     assert (store[shape[0] - 1] == masks[-1]).all() and store.area(0) == int(masks[0].sum())
+    maps = Path("/proc/self/maps")
+    if maps.is_file():  # not memory-mapped: mapped pages would count in the process's RSS
+        assert str(tmp_path / "scratch.bits") not in maps.read_text()
+    with pytest.raises(IndexError):
+        store[shape[0]]
     store.write(tmp_path / "masks.bin")
     store.close()
     assert (tmp_path / "masks.bin").read_bytes() == encode_masks(masks)
-    assert not (tmp_path / "scratch.npy").exists()
+    assert not (tmp_path / "scratch.bits").exists()

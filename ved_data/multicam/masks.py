@@ -46,7 +46,7 @@ from ved_data.perception.masks import MaskConfig, embodiment_mask
 
 logger = logging.getLogger(__name__)
 
-SCRATCH_FILE = "masks-{name}-scratch.npy"
+SCRATCH_FILE = "masks-{name}-scratch.bits"
 DEPTH_REGION = "depth_region"  # MaskInfo.method of a mask grown from seeds (not a fallback)
 
 

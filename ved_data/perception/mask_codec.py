@@ -9,6 +9,7 @@ masks are computed (stage code fingerprints follow imports).
 
 from __future__ import annotations
 
+import os
 import struct
 import zlib
 from collections.abc import Iterator
@@ -83,31 +84,44 @@ def iter_decode_masks(path: Path) -> Iterator[np.ndarray]:
 
 
 class PackedMaskStore:
-    """An episode's masks while a stage works on them: one bit-packed row per frame in a
-    memory-mapped scratch file, so that memory holds a few frames, not the episode (a 10-minute
-    720p episode is 16.6 GB of bools, 2 GB of bits). ``store[t]`` unpacks frame ``t`` to ``(H, W)``
-    bool, ``store[t] = mask`` packs it; ``area(t)`` counts its pixels."""
+    """An episode's masks while a stage works on them: one bit-packed row per frame in a scratch
+    file, so that memory holds a few frames, not the episode (a 10-minute 720p episode is 16.6 GB
+    of bools, 2 GB of bits). ``store[t]`` unpacks frame ``t`` to ``(H, W)`` bool, ``store[t] = mask``
+    packs it; ``area(t)`` counts its pixels.
+
+    Rows are read and written with positional file I/O (``os.pread`` / ``os.pwrite``, safe from
+    several threads), not a memory map: the pages of a mapped file count in the process's resident
+    memory once touched, so a mapped store grew the masks stage's RSS by every frame's bits
+    (measured: +150 MB over 900 frames of 720p, ~2 GB for a 10-minute episode)."""
 
     def __init__(self, path: Path, count: int, height: int, width: int):
         self.path = Path(path)
         self.shape = (int(count), int(height), int(width))
         self.ndim = 3
         self._bits = height * width
-        self._rows = np.lib.format.open_memmap(self.path, mode="w+", dtype=np.uint8,
-                                               shape=(max(1, count), (self._bits + 7) // 8))
+        self._row_bytes = (self._bits + 7) // 8
+        self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o644)
+        os.ftruncate(self._fd, max(1, count) * self._row_bytes)
         self._areas = np.zeros(count, dtype=np.int64)
+
+    def _packed(self, t: int) -> np.ndarray:
+        if not 0 <= t < self.shape[0]:
+            raise IndexError(f"mask store: frame {t} outside 0..{self.shape[0] - 1}")
+        return np.frombuffer(os.pread(self._fd, self._row_bytes, t * self._row_bytes), dtype=np.uint8)
 
     def __len__(self) -> int:
         return self.shape[0]
 
     def __getitem__(self, t: int) -> np.ndarray:
-        return np.unpackbits(self._rows[t], count=self._bits).astype(bool).reshape(self.shape[1:])
+        return np.unpackbits(self._packed(t), count=self._bits).astype(bool).reshape(self.shape[1:])
 
     def __setitem__(self, t: int, mask: np.ndarray) -> None:
         mask = np.asarray(mask, dtype=bool)
         if mask.shape != self.shape[1:]:
             raise VedError(f"mask store: frame {t} is {mask.shape}, the episode's frames are {self.shape[1:]}")
-        self._rows[t] = np.packbits(mask, axis=None)
+        if not 0 <= t < self.shape[0]:
+            raise IndexError(f"mask store: frame {t} outside 0..{self.shape[0] - 1}")
+        os.pwrite(self._fd, np.packbits(mask, axis=None).tobytes(), t * self._row_bytes)
         self._areas[t] = int(np.count_nonzero(mask))
 
     def area(self, t: int) -> int:
@@ -124,7 +138,7 @@ class PackedMaskStore:
         with open(path, "wb") as out:
             out.write(_HEADER.pack(_ENCODING_MAGIC, _ENCODING_VERSION, count, height, width))
             for t in range(count):
-                bits = np.unpackbits(self._rows[t], count=self._bits).astype(bool)
+                bits = np.unpackbits(self._packed(t), count=self._bits).astype(bool)
                 if leftover.size:
                     bits = np.concatenate([leftover, bits])
                 whole = bits.size - bits.size % 8
@@ -136,6 +150,8 @@ class PackedMaskStore:
 
     def close(self) -> None:
         """Drop the scratch file."""
-        del self._rows
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
         self.path.unlink(missing_ok=True)
 

@@ -29,7 +29,7 @@ from ved_data.stages.base import RunOptions, Stage, StageContext
 
 
 MAX_BORROW_FRAMES = 5
-SCRATCH_FILE = "masks-scratch.npy"
+SCRATCH_FILE = "masks-scratch.bits"
 
 
 def borrow_neighbour_masks(masks: np.ndarray, measured: np.ndarray, max_frames: int) -> np.ndarray:
