@@ -261,3 +261,49 @@ def test_efr_task_tap_variant_keeps_the_cube_and_shows_progress_by_colour_only()
     np.testing.assert_array_equal(tap["touched"], tap["phase"] >= Phase.TRANSPORT)
     with pytest.raises(ValueError, match="variant"):
         episode_trajectory(np.random.default_rng(5), "push")
+
+
+def test_efr_task_subtle_variant_shows_progress_by_the_configuration_more_than_by_the_scene(tmp_path: Path) -> None:
+    """`subtle` (the bench's default): nearly fixed layout, ≈ 2 cm moves, a small bar half hidden while held, a 2 cm grasp."""
+    from ved_data.bench.efr_task import SUBTLE_LAYOUT, EfrTaskConfig, _table, episode_trajectory, object_template, write_task_dataset
+    from ved_data.export.frame_table import load_frame_table
+    from ved_data.export.lerobot_features import LABEL_CER, LABEL_SCENE
+    from ved_data.geometry.rotations import pose_to_action
+    from ved_data.retarget.phases import Phase
+
+    layout = SUBTLE_LAYOUT
+    rng = np.random.default_rng(0)
+    episodes = [episode_trajectory(rng, "subtle") for _ in range(24)]
+    assert np.ptp([e["cube"][0] for e in episodes], axis=0).max() <= 0.04  # every episode's object within ±2 cm
+    # The demonstrations' shortcut: the velocity of the nearest training configuration (pose + width)
+    # predicts a held-out frame's next position to a fraction of one step.
+    def states(e):
+        s = pose_to_action(e["T"], e["width"])
+        return s, np.concatenate([s[1:], s[-1:]])
+    weights = np.r_[np.ones(3), np.full(6, 0.06), np.ones(1)]  # metres, rotation scaled as the diagnostic's λ_R
+    train_s, train_a = (np.concatenate(x) for x in zip(*(states(e) for e in episodes[:20])))
+    test_s, test_a = (np.concatenate(x) for x in zip(*(states(e) for e in episodes[20:])))
+    nearest = np.argmin(np.linalg.norm((test_s[:, None] - train_s[None]) * weights, axis=-1), axis=1)
+    predicted = test_s[:, :3] + train_a[nearest, :3] - train_s[nearest, :3]
+    step = np.linalg.norm(test_a[:, :3] - test_s[:, :3], axis=1)
+    moving = step > 1e-3
+    assert 0.015 < np.median(step[moving]) < 0.025  # ≈ the recovery's 2 cm per step
+    assert np.median(np.linalg.norm(predicted - test_a[:, :3], axis=1)[moving]) < 0.25 * np.median(step[moving])
+
+    root = write_task_dataset(tmp_path / "subtle", "local/subtle", EfrTaskConfig(episodes=1, seed=0, variant="subtle"))
+    table = load_frame_table(root, "local/subtle")
+    assert load_dataset_geometry(root).num_points == layout.num_points
+    rows, phase = table.episode_rows(0), table.phase[table.episode_rows(0)]
+    width = table.cer_width[rows]
+    assert np.allclose(width[phase == Phase.APPROACH] - width[phase == Phase.TRANSPORT].mean(), 0.02)  # the grasp closes by 2 cm
+    template = object_template(layout)
+    n_table, n_object, n_lower = len(_table(layout)[0]), len(template), int(np.count_nonzero(template[:, 2] >= 0))
+    carried = episode_trajectory(np.random.default_rng(0), "subtle")["carried"]  # the written episode's draws
+    assert carried[phase == Phase.TRANSPORT].all() and n_lower < 0.7 * n_object
+    for row, held in zip(rows, carried):
+        scene = table.clouds[row, table.labels[row] == LABEL_SCENE, :3]
+        assert np.count_nonzero(table.labels[row] == LABEL_CER) == 360  # nothing subsampled away
+        assert len(scene) == n_table + (n_lower if held else n_object)
+        if held:  # only the bar's lower half, under the fingers
+            bar = scene[n_table:]
+            assert bar[:, 2].min() > table.cer_pose[row, 2] - 0.003

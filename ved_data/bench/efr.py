@@ -45,11 +45,11 @@ class EfrBenchConfig:
     seed: int = 0
     augment_p: float = 0.5
     pairs: int = 20
-    num_points: int = 3072
+    num_points: int | None = None  # None: the task variant's (every point of a frame, no subsampling)
     max_points: int = 512
     point_hidden_dims: tuple[int, ...] = (32, 64, 128)
     head_hidden_dim: int = 128
-    task_variant: str = "carry"  # see EfrTaskConfig.variant
+    task_variant: str = "subtle"  # see EfrTaskConfig.variant and docs/policy.md
     torch_threads: int = 1  # the model is tiny: more threads mostly spin, and the two runs must compare
 
 

@@ -10,17 +10,22 @@ Each episode, at 10 fps, camera looking down at a table (camera frame, +z into t
 approach (the open CER moves from a home pose above the table to above the object, turning about
 the camera axis), grasp (it descends and closes), transport (it carries the object to the green
 goal patch, still turning, the object moving with it), release (it opens), retreat (it rises and
-turns back). Object, goal, home pose and the turning angles are drawn per episode, so the scene
-(object on the table or in the gripper, the goal patch) always tells the task state, while the
-CER's height, yaw and width tell it too — the shortcut the diagnostic measures. Actions are the
-next frame's CER pose and width (absolute, as the export writes), held at the last frame;
+turns back). The CER's height, yaw and width track progress — the shortcut the diagnostic
+measures — while the scene (object on the table or in the gripper) tells the task state too.
+How plainly it tells it is the variant's (`TaskLayout`): `carry` draws object, goal and home over
+much of the table and shows a 4 cm cube (386 points), a scene cue a point encoder reads at once;
+`tap` leaves the cube on the table, only its colour changing; `subtle` keeps the layout nearly
+fixed (±2 cm), so that the CER's pose alone predicts the next action, and shows a small bar (58
+points) whose upper half is hidden while held, grasped by closing 2 cm — the case the paper
+describes, where the visible configuration predicts progress better than the scene. Actions are
+the next frame's CER pose and width (absolute, as the export writes), held at the last frame;
 approach and retreat are recovery-eligible, as the phases stage marks free-space motion.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -36,19 +41,96 @@ TASK = "put the red cube on the green patch"
 FPS = 10
 TABLE_DEPTH_M = 1.0  # camera to table along +z
 TABLE_HALF_M = 0.25
-TABLE_STEP_M = 0.0125
-CUBE_SIDE_M = 0.04
-CUBE_STEP_M = 0.005
 GOAL_HALF_M = 0.04
-OPEN_WIDTH_M = 0.08
-CLOSED_WIDTH_M = CUBE_SIDE_M  # the fingers touch the cube
-HOVER_M = 0.08  # pre-grasp height of the grasp point above the cube centre
-# Frames per phase: approach, grasp, transport, release, retreat.
-PHASE_FRAMES = (14, 5, 14, 4, 10)
 POSITION_NOISE_M = 0.001  # per-frame sensor noise on the scene points
 TILT_MAX_DEG = 6.0
 CUBE_RGB, TAPPED_RGB = (0.8, 0.1, 0.1), (0.85, 0.45, 0.1)
-VARIANTS = ("carry", "tap")
+VARIANTS = ("carry", "tap", "subtle")
+Range = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class TaskLayout:
+    """Geometry and timing of a variant (camera frame, metres, radians; up is −z).
+
+    Every `*_range` is a uniform per-episode draw; "rise" is a height above the hover pose.
+    """
+
+    object_size_m: tuple[float, float, float]
+    """Object extent along the gripper's closing axis at the grasp, across it, and its height."""
+    object_step_m: float
+    """Grid step of the object's surface points."""
+    table_step_m: float
+    """Grid step of the table's points."""
+    open_width_m: float
+    closed_width_m: float
+    """Gripper width holding the object."""
+    object_x_range: Range
+    object_y_range: Range
+    goal_x_range: Range
+    goal_y_range: Range
+    goal_from_object: bool
+    """The goal ranges are offsets from the object (True) or table positions (False)."""
+    home_x_range: Range
+    """Home pose, as an offset from the object (x, y) and a rise above the hover pose."""
+    home_y_range: Range
+    home_rise_range: Range
+    retreat_x_range: Range
+    """End of the retreat, as an offset from the goal (x, y) and a rise above the hover pose."""
+    retreat_y_range: Range
+    retreat_rise_range: Range
+    hover_m: float
+    """Pre-grasp height of the grasp point above the object centre."""
+    transport_lift_m: float
+    """Height of the arch the object is carried along."""
+    yaw_home_range: Range
+    yaw_turn_range: Range
+    """Turn of the approach (home → grasp) and again of the transport (grasp → place)."""
+    phase_frames: tuple[int, int, int, int, int]
+    """Frames of approach, grasp, transport, release, retreat."""
+    hide_held_top: bool
+    """Held, the object's upper half is hidden (under the hand that the export removed)."""
+    object_turns: bool
+    """The object lies along the grasp yaw and turns with the gripper while held (False: axis-aligned, a cube)."""
+    num_points: int
+    """Cloud size N that holds every point of a frame (table + object + 360 CER points) without subsampling."""
+
+    @property
+    def frames(self) -> int:
+        return sum(self.phase_frames)
+
+
+CARRY_LAYOUT = TaskLayout(
+    object_size_m=(0.04, 0.04, 0.04), object_step_m=0.005, table_step_m=0.0125,
+    open_width_m=0.08, closed_width_m=0.04,  # the fingers touch the cube
+    object_x_range=(-0.15, 0.0), object_y_range=(-0.15, 0.05),
+    goal_x_range=(0.05, 0.18), goal_y_range=(-0.15, 0.05), goal_from_object=False,
+    home_x_range=(-0.06, 0.06), home_y_range=(-0.06, 0.06), home_rise_range=(0.06, 0.10),
+    retreat_x_range=(-0.05, 0.05), retreat_y_range=(-0.05, 0.05), retreat_rise_range=(0.04, 0.08),
+    hover_m=0.08, transport_lift_m=0.08, yaw_home_range=(-0.2, 0.2), yaw_turn_range=(0.5, 0.8),
+    phase_frames=(14, 5, 14, 4, 10), hide_held_top=False, object_turns=False, num_points=3072,
+)
+"""`carry` and `tap`: cube, goal and home drawn over much of the table (the scene must be read to act),
+a 4 cm cube of 386 points, moves of 5–25 mm per step."""
+
+SUBTLE_LAYOUT = TaskLayout(
+    object_size_m=(0.06, 0.02, 0.02), object_step_m=0.01, table_step_m=0.02,
+    open_width_m=0.08, closed_width_m=0.06,  # a bar held across its 6 cm length: the grasp closes by 2 cm
+    object_x_range=(-0.10, -0.06), object_y_range=(-0.07, -0.03),
+    goal_x_range=(0.16, 0.20), goal_y_range=(-0.02, 0.02), goal_from_object=True,
+    home_x_range=(-0.16, -0.12), home_y_range=(-0.02, 0.02), home_rise_range=(0.10, 0.14),
+    retreat_x_range=(0.04, 0.08), retreat_y_range=(-0.02, 0.02), retreat_rise_range=(0.06, 0.10),
+    hover_m=0.06, transport_lift_m=0.06, yaw_home_range=(-0.1, 0.1), yaw_turn_range=(0.4, 0.6),
+    phase_frames=(10, 4, 10, 3, 8), hide_held_top=True, object_turns=True, num_points=1280,
+)
+"""`subtle`: the configuration cue strong, the scene cue weak. A nearly fixed layout (every position within
+±2 cm), so that in the demonstrations the CER's pose alone predicts the next action; a small bar (58
+points on a 1 cm grid, the table on a 2 cm grid) whose upper half is hidden while held; a grasp that
+closes by 2 cm only; moves of ≈ 2 cm per step (the augmentation's recovery speed), so that one step's
+progress stands above the policies' error."""
+
+LAYOUTS = {"carry": CARRY_LAYOUT, "tap": CARRY_LAYOUT, "subtle": SUBTLE_LAYOUT}
+OPEN_WIDTH_M, CLOSED_WIDTH_M = CARRY_LAYOUT.open_width_m, CARRY_LAYOUT.closed_width_m  # the carry layout's
 
 
 @dataclass(frozen=True)
@@ -57,15 +139,25 @@ class EfrTaskConfig:
 
     episodes: int = 24
     seed: int = 0
-    num_points: int = 3072
+    num_points: int | None = None
+    """Cloud size N; None: the variant's layout's."""
     variant: str = "carry"
     """"carry": the cube travels with the gripper (the scene shows progress plainly). "tap": the gripper
     closes on the cube and goes to the goal patch without it; only the cube's colour (red, then
-    orange once touched) shows progress in the scene, while the CER's width and yaw show it plainly."""
+    orange once touched) shows progress in the scene, while the CER's width and yaw show it plainly.
+    "subtle": carry with `SUBTLE_LAYOUT`, a scene whose progress cue is weak."""
+
+
+def layout_of(variant: str) -> TaskLayout:
+    """The layout of a variant (raises ValueError naming the known ones)."""
+    if variant not in VARIANTS:
+        raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
+    return LAYOUTS[variant]
 
 
 def _yaw(angle: np.ndarray) -> np.ndarray:
     """(T, 3, 3) rotations about the camera's z axis (the gripper's approach axis points into the table)."""
+    angle = np.atleast_1d(angle)
     c, s = np.cos(angle), np.sin(angle)
     R = np.zeros((len(angle), 3, 3))
     R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
@@ -73,58 +165,65 @@ def _yaw(angle: np.ndarray) -> np.ndarray:
 
 
 def _segment(start: np.ndarray, end: np.ndarray, frames: int, lift: float = 0.0) -> np.ndarray:
-    """(frames, 3) positions from start to end (end excluded... included at the last frame), optionally arched up by `lift`."""
+    """(frames, 3) positions from start (excluded) to end (included at the last frame), optionally arched up by `lift`."""
     s = np.linspace(0.0, 1.0, frames + 1)[1:]
     path = start[None] + s[:, None] * (end - start)[None]
     path[:, 2] -= lift * 4 * s * (1 - s)  # up is -z (toward the camera)
     return path
 
 
-def _table() -> tuple[np.ndarray, np.ndarray]:
-    ticks = np.arange(-TABLE_HALF_M, TABLE_HALF_M + 1e-9, TABLE_STEP_M)
+def _table(layout: TaskLayout) -> tuple[np.ndarray, np.ndarray]:
+    ticks = np.arange(-TABLE_HALF_M, TABLE_HALF_M + 1e-9, layout.table_step_m)
     x, y = (g.reshape(-1) for g in np.meshgrid(ticks, ticks - 0.05, indexing="ij"))
     xyz = np.stack([x, y, np.full_like(x, TABLE_DEPTH_M)], axis=1)
     rgb = np.tile([0.55, 0.45, 0.35], (len(xyz), 1)) + 0.05 * np.sin(40 * xyz[:, :1] + 25 * xyz[:, 1:2])
     return xyz, rgb
 
 
-def _cube_template() -> np.ndarray:
-    """(M, 3) surface points of the cube about its centre, on a 5 mm grid."""
-    h = CUBE_SIDE_M / 2
-    ticks = np.arange(-h, h + 1e-9, CUBE_STEP_M)
-    grid = np.stack(np.meshgrid(ticks, ticks, ticks, indexing="ij"), axis=-1).reshape(-1, 3)
-    on_surface = np.isclose(np.abs(grid), h).any(axis=1)
+def object_template(layout: TaskLayout) -> np.ndarray:
+    """(M, 3) surface points of the object about its centre, axes as at the grasp (x = closing axis)."""
+    axes = [np.arange(-h, h + 1e-9, layout.object_step_m) for h in np.asarray(layout.object_size_m) / 2]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    on_surface = np.zeros(len(grid), dtype=bool)
+    for k, ticks in enumerate(axes):
+        on_surface |= np.isclose(grid[:, k], ticks[0]) | np.isclose(grid[:, k], ticks[-1])
     return grid[on_surface]
 
 
 def episode_trajectory(rng: np.random.Generator, variant: str = "carry") -> dict[str, np.ndarray]:
-    """Per-frame CER poses (T, 4, 4), widths (T,), phases (T,), cube centres (T, 3), `touched` (T,) and the goal (3,)."""
-    if variant not in VARIANTS:
-        raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
-    cube_z = TABLE_DEPTH_M - CUBE_SIDE_M / 2
-    cube = np.array([rng.uniform(-0.15, 0.0), rng.uniform(-0.15, 0.05), cube_z])
-    goal = np.array([rng.uniform(0.05, 0.18), rng.uniform(-0.15, 0.05), cube_z])
-    home = cube + np.array([rng.uniform(-0.06, 0.06), rng.uniform(-0.06, 0.06), -HOVER_M - rng.uniform(0.06, 0.10)])
-    above_cube = cube + [0, 0, -HOVER_M]
-    retreat_to = goal + np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), -HOVER_M - rng.uniform(0.04, 0.08)])
-    yaw_home = rng.uniform(-0.2, 0.2)
-    yaw_grasp = yaw_home + rng.uniform(0.5, 0.8)
-    yaw_place = yaw_grasp + rng.uniform(0.5, 0.8)
-    n_a, n_g, n_t, n_r, n_e = PHASE_FRAMES
+    """Per-frame CER poses (T, 4, 4), widths (T,), phases (T,), object centres (T, 3) and yaws (T,), `touched` (T,), the goal (3,)."""
+    layout = layout_of(variant)
+    u = rng.uniform
+    object_z = TABLE_DEPTH_M - layout.object_size_m[2] / 2
+    cube = np.array([u(*layout.object_x_range), u(*layout.object_y_range), object_z])
+    goal = np.array([u(*layout.goal_x_range), u(*layout.goal_y_range), object_z])
+    if layout.goal_from_object:
+        goal[:2] += cube[:2]
+    home = cube + np.array([u(*layout.home_x_range), u(*layout.home_y_range), -layout.hover_m - u(*layout.home_rise_range)])
+    above_cube = cube + [0, 0, -layout.hover_m]
+    retreat_to = goal + np.array([u(*layout.retreat_x_range), u(*layout.retreat_y_range), -layout.hover_m - u(*layout.retreat_rise_range)])
+    yaw_home = u(*layout.yaw_home_range)
+    yaw_grasp = yaw_home + u(*layout.yaw_turn_range)
+    yaw_place = yaw_grasp + u(*layout.yaw_turn_range)
+    n_a, n_g, n_t, n_r, n_e = layout.phase_frames
     positions = [home[None], _segment(home, above_cube, n_a - 1), _segment(above_cube, cube, n_g),
-                 _segment(cube, goal, n_t, lift=0.08), np.repeat(goal[None], n_r, axis=0), _segment(goal, retreat_to, n_e)]
-    positions = np.concatenate(positions)[: sum(PHASE_FRAMES)]
+                 _segment(cube, goal, n_t, lift=layout.transport_lift_m), np.repeat(goal[None], n_r, axis=0), _segment(goal, retreat_to, n_e)]
+    positions = np.concatenate(positions)[: layout.frames]
     yaw = np.concatenate([np.linspace(yaw_home, yaw_grasp, n_a), np.full(n_g, yaw_grasp), np.linspace(yaw_grasp, yaw_place, n_t),
                           np.full(n_r, yaw_place), np.linspace(yaw_place, yaw_home, n_e)])
-    width = np.concatenate([np.full(n_a, OPEN_WIDTH_M), np.linspace(OPEN_WIDTH_M, CLOSED_WIDTH_M, n_g), np.full(n_t, CLOSED_WIDTH_M),
-                            np.linspace(CLOSED_WIDTH_M, OPEN_WIDTH_M, n_r), np.full(n_e, OPEN_WIDTH_M)])
-    phase = np.repeat([int(p) for p in Phase], PHASE_FRAMES)
+    o, c = layout.open_width_m, layout.closed_width_m
+    width = np.concatenate([np.full(n_a, o), np.linspace(o, c, n_g), np.full(n_t, c), np.linspace(c, o, n_r), np.full(n_e, o)])
+    phase = np.repeat([int(p) for p in Phase], layout.phase_frames)
     carried = (phase == Phase.TRANSPORT) | ((phase == Phase.GRASP) & (np.arange(len(phase)) == n_a + n_g - 1))
     cube_at = np.where(phase[:, None] <= Phase.GRASP, cube, goal)
     cube_at[carried] = positions[carried]
+    cube_yaw = np.where(phase <= Phase.GRASP, yaw_grasp, yaw_place)  # the object lies as the gripper will grasp / left it
+    cube_yaw[carried] = yaw[carried]
     touched = phase >= Phase.TRANSPORT
     if variant == "tap":
-        cube_at[:] = cube
+        cube_at[:], cube_yaw[:], carried[:] = cube, yaw_grasp, False
+    if not layout.object_turns:
+        cube_yaw[:] = 0.0
     # A hand is never exactly level: a slow wobble of a few degrees about the camera's x and y axes.
     # (It also keeps every rotation component's variance above zero for lerobot's mean/std normalization.)
     frames = np.arange(len(phase))
@@ -133,7 +232,16 @@ def episode_trajectory(rng: np.random.Generator, variant: str = "carry") -> dict
         amplitude, period, offset = np.deg2rad(rng.uniform(2, TILT_MAX_DEG)), rng.uniform(20, 40), rng.uniform(0, 2 * np.pi)
         wobble[:, axis] = amplitude * np.sin(2 * np.pi * frames / period + offset)
     rotations = _yaw(yaw) @ axis_angle_to_matrix(wobble)
-    return {"T": make_pose(rotations, positions), "width": width, "phase": phase, "cube": cube_at, "touched": touched, "goal": goal}
+    return {"T": make_pose(rotations, positions), "width": width, "phase": phase, "cube": cube_at, "cube_yaw": cube_yaw,
+            "carried": carried, "touched": touched, "goal": goal}
+
+
+def object_points(template: np.ndarray, centre: np.ndarray, yaw: float, held: bool, layout: TaskLayout) -> np.ndarray:
+    """(M', 3) the object's points at `centre`, turned by `yaw`; held with `hide_held_top`, its lower half only."""
+    points = template
+    if held and layout.hide_held_top:
+        points = points[points[:, 2] >= 0]  # +z is away from the camera: the half the hand does not cover
+    return points @ _yaw(yaw)[0].T + centre
 
 
 def write_task_dataset(root: Path, repo_id: str, config: EfrTaskConfig) -> Path:
@@ -141,6 +249,8 @@ def write_task_dataset(root: Path, repo_id: str, config: EfrTaskConfig) -> Path:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     root = Path(root)
+    if config.num_points is None:
+        config = replace(config, num_points=layout_of(config.variant).num_points)
     features = {k: v for k, v in dataset_features(config.num_points, (1, 1, 3), "cam", with_state=True).items() if v["dtype"] != "video"}
     dataset = LeRobotDataset.create(repo_id=repo_id, fps=FPS, features=features, root=root, use_videos=False)
     with per_channel_cloud_stats():  # as the export: lerobot's per-element stats of an 18k-wide cloud are slow and meaningless
@@ -162,8 +272,9 @@ def write_task_dataset(root: Path, repo_id: str, config: EfrTaskConfig) -> Path:
 
 def _add_episodes(dataset, config: EfrTaskConfig) -> int:
     """Add the generated episodes to an open `LeRobotDataset`; the number of frames written."""
-    table_xyz, table_rgb = _table()
-    cube_template = _cube_template()
+    layout = layout_of(config.variant)
+    table_xyz, table_rgb = _table(layout)
+    template = object_template(layout)
     rng = np.random.default_rng(config.seed)
     index = 0
     for _ in range(config.episodes):
@@ -176,8 +287,9 @@ def _add_episodes(dataset, config: EfrTaskConfig) -> int:
         table_colours = np.where(on_goal[:, None], [0.1, 0.7, 0.2], table_rgb)
         for t in range(len(T)):
             tapped = config.variant == "tap" and episode["touched"][t]
-            colours = np.concatenate([table_colours, np.tile(TAPPED_RGB if tapped else CUBE_RGB, (len(cube_template), 1))])
-            scene = np.concatenate([table_xyz, cube_template + episode["cube"][t]])
+            cube = object_points(template, episode["cube"][t], float(episode["cube_yaw"][t]), bool(episode["carried"][t]), layout)
+            colours = np.concatenate([table_colours, np.tile(TAPPED_RGB if tapped else CUBE_RGB, (len(cube), 1))])
+            scene = np.concatenate([table_xyz, cube])
             scene = scene + rng.normal(0, POSITION_NOISE_M, size=scene.shape)
             cer = cer_points(T[t], float(width[t]), "gripper")
             points = np.concatenate([np.concatenate([scene, colours], 1), np.concatenate([cer, np.zeros_like(cer)], 1)]).astype(np.float32)
