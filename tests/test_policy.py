@@ -290,6 +290,20 @@ def test_efr_task_subtle_variant_shows_progress_by_the_configuration_more_than_b
     assert 0.015 < np.median(step[moving]) < 0.025  # ≈ the recovery's 2 cm per step
     assert np.median(np.linalg.norm(predicted - test_a[:, :3], axis=1)[moving]) < 0.25 * np.median(step[moving])
 
+    # The transport passes within the augmentation's reach of the approach (`away`: mostly beyond it).
+    from ved_data.augment.config import DEFAULT_MAX_TRANSLATION_M
+    from ved_data.diagnose.metrics import action_distance
+
+    def transport_to_approach(variant: str) -> float:
+        medians = []
+        for seed in range(8):
+            e = episode_trajectory(np.random.default_rng(seed), variant)
+            s = pose_to_action(e["T"], e["width"])
+            near = action_distance(s[e["phase"] == Phase.TRANSPORT][:, None], s[e["phase"] == Phase.APPROACH][None]).min(axis=1)
+            medians.append(np.median(near))
+        return float(np.median(medians))
+    assert transport_to_approach("subtle") < DEFAULT_MAX_TRANSLATION_M < transport_to_approach("away")
+
     root = write_task_dataset(tmp_path / "subtle", "local/subtle", EfrTaskConfig(episodes=1, seed=0, variant="subtle"))
     table = load_frame_table(root, "local/subtle")
     assert load_dataset_geometry(root).num_points == layout.num_points
@@ -307,3 +321,27 @@ def test_efr_task_subtle_variant_shows_progress_by_the_configuration_more_than_b
         if held:  # only the bar's lower half, under the fingers
             bar = scene[n_table:]
             assert bar[:, 2].min() > table.cer_pose[row, 2] - 0.003
+
+
+def test_bench_efr_json_reports_both_arms_per_phase_pair() -> None:
+    """`ved-data bench efr --json`, tiny (2 episodes, 2 steps per arm): the last line is the figures' JSON object."""
+    from typer.testing import CliRunner
+
+    from ved_data_cli.app import app
+
+    result = CliRunner().invoke(app, ["bench", "efr", "--train-episodes", "2", "--val-episodes", "1", "--steps", "2", "--pairs", "2", "--json"])
+    assert result.exit_code == 0, result.output
+    figures = json.loads(result.output.strip().splitlines()[-1])
+    assert figures["config"]["task_variant"] == "subtle"
+    assert set(figures["efr_no_aug"]) == set(figures["efr_aug"]) and "approach>transport" in figures["efr_no_aug"]
+    for tag in ("no_aug", "aug"):
+        for pair, efr in figures[f"efr_{tag}"].items():
+            n = figures[f"efr_n_{tag}"][pair]
+            assert 1 <= n <= 2 and 0.0 <= efr <= 1.0 and efr * n == pytest.approx(round(efr * n))
+            assert set(figures[f"gains_{tag}"][pair]) == {"mean_g_e", "mean_g_t", "sanity_mean_d_task", "sanity_mean_d_embodiment"}
+        assert figures[f"val_action_error_{tag}"] > 0 and figures[f"train_seconds_{tag}"] > 0
+    drop = figures["efr_no_aug"]["approach>transport"] - figures["efr_aug"]["approach>transport"]
+    assert figures["efr_drop_approach>transport"] == pytest.approx(drop)
+    ratio = figures["val_action_error_aug"] / figures["val_action_error_no_aug"]
+    assert figures["val_action_error_ratio_aug_over_no_aug"] == pytest.approx(ratio)
+    assert figures["goal_met"] == (drop >= 0.2 and ratio <= 1.10)

@@ -180,7 +180,7 @@ def efr(
     batch_size: int = typer.Option(32),
     pairs: int = typer.Option(20, help="Cue-conflict observations per phase pair (paper N = 20)."),
     seed: int = typer.Option(0),
-    variant: str = typer.Option("subtle", "--variant", help="Generated task: subtle (nearly fixed layout, small half-hidden bar: the CER predicts progress better than the scene) | carry (a 4 cm cube anywhere on the table) | tap (only the cube's colour shows progress)."),
+    variant: str = typer.Option("subtle", "--variant", help="Generated task (docs/policy.md): subtle (nearly fixed layout, a small half-hidden bar, the transport passing under the approach: the CER predicts progress better than the scene) | away (subtle, the transport leading away) | carry (a 4 cm cube anywhere on the table) | tap (only the cube's colour shows progress)."),
     as_json: bool = JsonOpt,
 ) -> None:
     """EFR per phase pair and validation action error of ved_pointnet trained with and without augmentation."""

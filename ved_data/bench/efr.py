@@ -32,6 +32,11 @@ logger = logging.getLogger(__name__)
 TRAIN_REPO, VAL_REPO = "local/efr_task_train", "local/efr_task_val"
 VAL_SEED_OFFSET = 1000  # held-out episodes come from another generator stream
 HEADLINE_PAIRS = ((0, 2), (2, 0))  # approach / transport, both directions
+# Issue #16's goal: on approach > transport, EFR with augmentation below EFR without by at least
+# this much, with the validation action error with augmentation within this ratio of the other's.
+GOAL_EFR_DROP = 0.2
+GOAL_VAL_ERROR_RATIO = 1.10
+GOAL_PAIR = "approach>transport"
 
 
 @dataclass(frozen=True)
@@ -98,9 +103,15 @@ def validation_action_error(model: Path, dataset: Path) -> float:
     return float(np.mean(action_distance(predicted, table.actions)))
 
 
-def _efr_by_pair(report: dict[str, Any]) -> tuple[dict[str, float], dict[str, int]]:
+GAIN_FIELDS = ("mean_g_e", "mean_g_t", "sanity_mean_d_task", "sanity_mean_d_embodiment")
+
+
+def _efr_by_pair(report: dict[str, Any]) -> tuple[dict[str, float], dict[str, int], dict[str, dict[str, float]]]:
+    """EFR, N and the mean gains / sanity errors (m) per phase pair, keyed "<task phase>><CER phase>"."""
     name = lambda p: f"{p['phase_i_name']}>{p['phase_j_name']}"  # noqa: E731
-    return {name(p): p["efr"] for p in report["pairs"]}, {name(p): p["n"] for p in report["pairs"]}
+    pairs = report["pairs"]
+    return ({name(p): p["efr"] for p in pairs}, {name(p): p["n"] for p in pairs},
+            {name(p): {k: p[k] for k in GAIN_FIELDS} for p in pairs})
 
 
 def bench_efr(config: EfrBenchConfig | None = None, workdir: Path | None = None) -> dict[str, Any]:
@@ -122,14 +133,18 @@ def bench_efr(config: EfrBenchConfig | None = None, workdir: Path | None = None)
             figures[f"train_seconds_{tag}"] = _train(config, train_root, output, p)
             model = output / "checkpoints" / "last" / "pretrained_model"
             report = run_diagnostic(val_root, str(model), DiagnosticConfig(n_pairs=config.pairs, seed=config.seed, rgb="none"), VAL_REPO)
-            figures[f"efr_{tag}"], figures[f"efr_n_{tag}"] = _efr_by_pair(report)
+            figures[f"efr_{tag}"], figures[f"efr_n_{tag}"], figures[f"gains_{tag}"] = _efr_by_pair(report)
             figures[f"efr_overall_{tag}"] = report["efr_overall"]
             figures[f"val_action_error_{tag}"] = validation_action_error(model, val_root)
         for i, j in HEADLINE_PAIRS:
             key = f"{Phase(i).name.lower()}>{Phase(j).name.lower()}"
             if key in figures["efr_aug"] and key in figures["efr_no_aug"]:
                 figures[f"efr_drop_{key}"] = figures["efr_no_aug"][key] - figures["efr_aug"][key]
-        figures["val_action_error_ratio_aug_over_no_aug"] = figures["val_action_error_aug"] / figures["val_action_error_no_aug"]
+        ratio = figures["val_action_error_aug"] / figures["val_action_error_no_aug"]
+        figures["val_action_error_ratio_aug_over_no_aug"] = ratio
+        drop = figures.get(f"efr_drop_{GOAL_PAIR}", float("nan"))
+        figures["goal_met"] = bool(drop >= GOAL_EFR_DROP and ratio <= GOAL_VAL_ERROR_RATIO)
+        figures["goal"] = f"efr_drop_{GOAL_PAIR} >= {GOAL_EFR_DROP} and val_action_error_ratio_aug_over_no_aug <= {GOAL_VAL_ERROR_RATIO}"
         figures["config"] = asdict(config)
         figures["machine"] = f"{platform.machine()}, {os.cpu_count()} CPU cores ({platform.processor() or platform.platform()}), CPU training"
     return figures

@@ -17,7 +17,8 @@ much of the table and shows a 4 cm cube (386 points), a scene cue a point encode
 `tap` leaves the cube on the table, only its colour changing; `subtle` keeps the layout nearly
 fixed (±2 cm), so that the CER's pose alone predicts the next action, and shows a small bar (58
 points) whose upper half is hidden while held, grasped by closing 2 cm — the case the paper
-describes, where the visible configuration predicts progress better than the scene. Actions are
+describes, where the visible configuration predicts progress better than the scene — and carries it
+back under the approach path; `away` is `subtle` with the transport leading away. Actions are
 the next frame's CER pose and width (absolute, as the export writes), held at the last frame;
 approach and retreat are recovery-eligible, as the phases stage marks free-space motion.
 """
@@ -45,7 +46,7 @@ GOAL_HALF_M = 0.04
 POSITION_NOISE_M = 0.001  # per-frame sensor noise on the scene points
 TILT_MAX_DEG = 6.0
 CUBE_RGB, TAPPED_RGB = (0.8, 0.1, 0.1), (0.85, 0.45, 0.1)
-VARIANTS = ("carry", "tap", "subtle")
+VARIANTS = ("carry", "tap", "subtle", "away")
 Range = tuple[float, float]
 
 
@@ -86,6 +87,8 @@ class TaskLayout:
     yaw_home_range: Range
     yaw_turn_range: Range
     """Turn of the approach (home → grasp) and again of the transport (grasp → place)."""
+    transport_turn_sign: float
+    """+1: the transport turns on the way the approach turned; −1: it turns back."""
     phase_frames: tuple[int, int, int, int, int]
     """Frames of approach, grasp, transport, release, retreat."""
     hide_held_top: bool
@@ -107,7 +110,7 @@ CARRY_LAYOUT = TaskLayout(
     goal_x_range=(0.05, 0.18), goal_y_range=(-0.15, 0.05), goal_from_object=False,
     home_x_range=(-0.06, 0.06), home_y_range=(-0.06, 0.06), home_rise_range=(0.06, 0.10),
     retreat_x_range=(-0.05, 0.05), retreat_y_range=(-0.05, 0.05), retreat_rise_range=(0.04, 0.08),
-    hover_m=0.08, transport_lift_m=0.08, yaw_home_range=(-0.2, 0.2), yaw_turn_range=(0.5, 0.8),
+    hover_m=0.08, transport_lift_m=0.08, yaw_home_range=(-0.2, 0.2), yaw_turn_range=(0.5, 0.8), transport_turn_sign=1.0,
     phase_frames=(14, 5, 14, 4, 10), hide_held_top=False, object_turns=False, num_points=3072,
 )
 """`carry` and `tap`: cube, goal and home drawn over much of the table (the scene must be read to act),
@@ -116,20 +119,30 @@ a 4 cm cube of 386 points, moves of 5–25 mm per step."""
 SUBTLE_LAYOUT = TaskLayout(
     object_size_m=(0.06, 0.02, 0.02), object_step_m=0.01, table_step_m=0.02,
     open_width_m=0.08, closed_width_m=0.06,  # a bar held across its 6 cm length: the grasp closes by 2 cm
-    object_x_range=(-0.10, -0.06), object_y_range=(-0.07, -0.03),
-    goal_x_range=(0.16, 0.20), goal_y_range=(-0.02, 0.02), goal_from_object=True,
+    object_x_range=(0.02, 0.06), object_y_range=(-0.07, -0.03),
+    goal_x_range=(-0.18, -0.14), goal_y_range=(-0.02, 0.02), goal_from_object=True,
     home_x_range=(-0.16, -0.12), home_y_range=(-0.02, 0.02), home_rise_range=(0.10, 0.14),
-    retreat_x_range=(0.04, 0.08), retreat_y_range=(-0.02, 0.02), retreat_rise_range=(0.06, 0.10),
-    hover_m=0.06, transport_lift_m=0.06, yaw_home_range=(-0.1, 0.1), yaw_turn_range=(0.4, 0.6),
+    retreat_x_range=(-0.02, 0.02), retreat_y_range=(0.06, 0.10), retreat_rise_range=(0.06, 0.10),
+    hover_m=0.06, transport_lift_m=0.06, yaw_home_range=(-0.1, 0.1), yaw_turn_range=(0.4, 0.6), transport_turn_sign=-1.0,
     phase_frames=(10, 4, 10, 3, 8), hide_held_top=True, object_turns=True, num_points=1280,
 )
 """`subtle`: the configuration cue strong, the scene cue weak. A nearly fixed layout (every position within
 ±2 cm), so that in the demonstrations the CER's pose alone predicts the next action; a small bar (58
 points on a 1 cm grid, the table on a 2 cm grid) whose upper half is hidden while held; a grasp that
 closes by 2 cm only; moves of ≈ 2 cm per step (the augmentation's recovery speed), so that one step's
-progress stands above the policies' error."""
+progress stands above the policies' error. The transport carries the bar back under the approach path
+(to a goal below the home pose, turning back), 5–10 cm below it: configurations that the demonstrations
+tie to transport, but within the augmentation's reach (10 cm, 60°) from the approach."""
 
-LAYOUTS = {"carry": CARRY_LAYOUT, "tap": CARRY_LAYOUT, "subtle": SUBTLE_LAYOUT}
+AWAY_LAYOUT = replace(
+    SUBTLE_LAYOUT,
+    object_x_range=(-0.10, -0.06), goal_x_range=(0.16, 0.20),
+    retreat_x_range=(0.04, 0.08), retreat_y_range=(-0.02, 0.02), transport_turn_sign=1.0,
+)
+"""`away`: `subtle` with the transport leading away from the approach (to a goal 18 cm beyond the object,
+turning on): its CER poses lie mostly outside the augmentation's reach from the approach (a 10 cm ball)."""
+
+LAYOUTS = {"carry": CARRY_LAYOUT, "tap": CARRY_LAYOUT, "subtle": SUBTLE_LAYOUT, "away": AWAY_LAYOUT}
 OPEN_WIDTH_M, CLOSED_WIDTH_M = CARRY_LAYOUT.open_width_m, CARRY_LAYOUT.closed_width_m  # the carry layout's
 
 
@@ -204,7 +217,7 @@ def episode_trajectory(rng: np.random.Generator, variant: str = "carry") -> dict
     retreat_to = goal + np.array([u(*layout.retreat_x_range), u(*layout.retreat_y_range), -layout.hover_m - u(*layout.retreat_rise_range)])
     yaw_home = u(*layout.yaw_home_range)
     yaw_grasp = yaw_home + u(*layout.yaw_turn_range)
-    yaw_place = yaw_grasp + u(*layout.yaw_turn_range)
+    yaw_place = yaw_grasp + layout.transport_turn_sign * u(*layout.yaw_turn_range)
     n_a, n_g, n_t, n_r, n_e = layout.phase_frames
     positions = [home[None], _segment(home, above_cube, n_a - 1), _segment(above_cube, cube, n_g),
                  _segment(cube, goal, n_t, lift=layout.transport_lift_m), np.repeat(goal[None], n_r, axis=0), _segment(goal, retreat_to, n_e)]
