@@ -1,8 +1,8 @@
 """`ved-data bench efr`: the method's cue-conflict finding in miniature, with the reference point-cloud policy.
 
-A generated pick-and-place task (`ved_data.bench.efr_task`) in which the CER's configuration
-predicts task progress; `ved_pointnet` trained twice through lerobot's training loop
-(`ved_data.policy.train`), with configuration-decorrelation augmentation (p = 0.5, the paper's
+A generated pick-and-place task (`ved_data.bench.efr_task`; by default `subtle`, whose CER
+configuration predicts task progress better than its scene does, docs/policy.md); `ved_pointnet`
+trained twice through lerobot's training loop (`ved_data.policy.train`), with configuration-decorrelation augmentation (p = 0.5, the paper's
 settings) and without (p = 0), same seed, steps, batches and data otherwise; then, on held-out
 episodes, the Embodiment-Following Rate per phase pair (`ved_data.diagnose.run_diagnostic`, through
 lerobot's factory and processors) and the validation action error d(â, a) on unconflicted frames.
