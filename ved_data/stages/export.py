@@ -21,7 +21,7 @@ from ved_data import artifacts
 from ved_data.capture import CaptureMeta, read_color
 from ved_data.errors import StageError
 from ved_data.export.lerobot_features import BACKGROUND_SUFFIX, dataset_features, observation_features, pack_cloud
-from ved_data.prefetch import frame_threads, prefetched
+from ved_data.prefetch import prefetched
 from ved_data.export.writer import (PROVENANCE_FILE, VIDEO_ENCODER, frame_targets, lerobot_dataset_writer, sort_stats_keys,
                                     write_provenance)
 from ved_data.recipe import Recipe
@@ -97,9 +97,8 @@ class ExportStage(Stage):
                 cloud_of_row = {int(row): i for i, row in enumerate(kept)}
                 segments = [np.flatnonzero(actions["segment"] == s) for s in np.unique(actions["segment"][kept])]
                 images_of = frame_images(views, frames, cloud_of_row, recipe.export.camera_key, options)
-                threads = frame_threads()
                 for rows in segments:  # a long tracking gap splits an episode (recipe filter.long_gap = "split")
-                    for frame_row, images in zip(rows, prefetched(images_of, rows, ahead=2 * threads, workers=threads)):
+                    for frame_row, images in zip(rows, prefetched(images_of, rows)):
                         points, labels = clouds[cloud_of_row[int(frame_row)]]
                         flat, packed_labels, subsampled = pack_cloud(points, labels, recipe.export.num_points, seed=global_index)
                         frames_subsampled += int(subsampled)
@@ -150,8 +149,8 @@ class ExportStage(Stage):
 def frame_images(views: artifacts.ViewSequence, frames: dict, cloud_of_row: dict[int, int], camera_key: str,
                  options: RunOptions) -> Callable[[int], dict[str, np.ndarray]]:
     """`images_of(frame_row)`: that frame's canonical view (and depth, CER-free and original views when asked).
-    Decoding is most of their cost, so the export computes them a few frames ahead on worker
-    threads (`prefetched`)."""
+    Decoding is most of their cost, so the export computes them a few frames ahead on one thread
+    (`prefetched`; more workers measured slower here: the video encoder's threads need the cores)."""
 
     def images_of(frame_row: int) -> dict[str, np.ndarray]:
         cloud_index = cloud_of_row[int(frame_row)]
