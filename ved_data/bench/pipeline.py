@@ -77,49 +77,42 @@ def generated_episode(cache: Path, width: int, height: int, n_frames: int, fps: 
     return root
 
 
-def repeated_episode(raw_root: Path, repeats: int, dest: Path) -> Path:
-    """A raw root whose one episode plays the episode of `raw_root` `repeats` times over (frames
-    hard-linked, not copied; timestamps continued): a long episode for memory checks without
-    rendering one."""
+def _linked_episode(raw_root: Path, order: Sequence[int], dest: Path) -> Path:
+    """A raw root whose one episode plays the frames of `raw_root`'s episode in `order` (frames
+    hard-linked, not copied; timestamps continued)."""
     source = Path(raw_root) / "synth_000"
     meta = json.loads((source / "capture.json").read_text())
     colors, depths = sorted((source / "color").iterdir()), sorted((source / "depth").iterdir())
     episode = Path(dest) / "synth_000"
     for sub in ("color", "depth"):
         (episode / sub).mkdir(parents=True, exist_ok=True)
-    count = len(colors)
-    for k in range(repeats):
-        for i, (color, depth) in enumerate(zip(colors, depths)):
-            frame = k * count + i
-            for path, sub in ((color, "color"), (depth, "depth")):
-                target = episode / sub / f"{frame:06d}{path.suffix}"
-                if not target.exists():
-                    os.link(path, target)
-    meta["timestamps"] = [t / meta["fps"] for t in range(count * repeats)]
+    for frame, source_frame in enumerate(order):
+        for path, sub in ((colors[source_frame], "color"), (depths[source_frame], "depth")):
+            target = episode / sub / f"{frame:06d}{path.suffix}"
+            if not target.exists():
+                os.link(path, target)
+    meta["timestamps"] = [t / meta["fps"] for t in range(len(order))]
     (episode / "capture.json").write_text(json.dumps(meta))
     return Path(dest)
+
+
+def _frame_count(raw_root: Path) -> int:
+    return len(list((Path(raw_root) / "synth_000" / "color").iterdir()))
+
+
+def repeated_episode(raw_root: Path, repeats: int, dest: Path) -> Path:
+    """A raw root whose one episode plays the episode of `raw_root` `repeats` times over: a long
+    episode for memory checks without rendering one."""
+    return _linked_episode(raw_root, list(range(_frame_count(raw_root))) * repeats, dest)
 
 
 def looped_episode(raw_root: Path, n_frames: int, dest: Path) -> Path:
     """A raw root whose one episode plays the episode of `raw_root` forward, back, forward, ... for
-    `n_frames` frames (frames hard-linked, timestamps continued): a long episode whose motion stays
-    continuous (no jump back to the first frame, which would make the hand tracker detect afresh),
-    made from a short render."""
-    source = Path(raw_root) / "synth_000"
-    meta = json.loads((source / "capture.json").read_text())
-    colors, depths = sorted((source / "color").iterdir()), sorted((source / "depth").iterdir())
-    count = len(colors)
+    `n_frames` frames: a long episode whose motion stays continuous (no jump back to the first
+    frame, which would make the hand tracker detect afresh), made from a short render."""
+    count = _frame_count(raw_root)
     cycle = list(range(count)) + list(range(count - 2, 0, -1)) if count > 2 else list(range(count))
-    episode = Path(dest) / "synth_000"
-    for sub in ("color", "depth"):
-        (episode / sub).mkdir(parents=True, exist_ok=True)
-    for frame in range(n_frames):
-        source_frame = cycle[frame % len(cycle)]
-        for path, sub in ((colors[source_frame], "color"), (depths[source_frame], "depth")):
-            os.link(path, episode / sub / f"{frame:06d}{path.suffix}")
-    meta["timestamps"] = [t / meta["fps"] for t in range(n_frames)]
-    (episode / "capture.json").write_text(json.dumps(meta))
-    return Path(dest)
+    return _linked_episode(raw_root, [cycle[frame % len(cycle)] for frame in range(n_frames)], dest)
 
 
 def stage_seconds(workspace: Path) -> dict[str, float]:
