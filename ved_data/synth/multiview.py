@@ -17,19 +17,13 @@ like the static-camera episode's (`static_camera.CACHE_ROOT`).
 from __future__ import annotations
 
 import json
-import logging
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ved_data.synth.episode import SynthEpisodeConfig, render_episode
-from ved_data.synth.static_camera import _cache_key, _cache_root, static_camera_config
+from ved_data.synth.static_camera import _cache_key, static_camera_config, write_cached_episode
 from ved_data.synth.writer import CAPTURE_FILE, DEPTH_SCALE, capture_dict, write_episode
-
-logger = logging.getLogger(__name__)
 
 SECOND_CAMERA = "side"
 ORBIT_DEG = 40.0
@@ -84,26 +78,6 @@ def write_two_camera_episode(folder: Path, config: SynthEpisodeConfig | None = N
                              use_cache: bool = True) -> Path:
     """Write the two-camera episode into `folder` (new); returns `folder`. Cached after the first render."""
     config = config or two_camera_config()
-    folder = Path(folder)
-    if folder.exists():
-        raise FileExistsError(f"{folder}: already exists; the episode is written into a new folder")
-    root = _cache_root() if use_cache else None
-    if root is None:
-        _write(folder, config, orbit_deg, clock_offset_s, name)
-        return folder
-    cached = root / f"two-camera-{_cache_key(config)}-{orbit_deg:g}-{clock_offset_s:g}-{name}"
-    if not cached.is_dir():
-        logger.info("rendering the two-camera episode into the cache %s", cached)
-        root.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(dir=root, prefix=".tmp-"))
-        try:
-            _write(staging / "episode", config, orbit_deg, clock_offset_s, name)
-            try:
-                os.rename(staging / "episode", cached)
-            except OSError:
-                if not cached.is_dir():
-                    raise
-        finally:
-            shutil.rmtree(staging, ignore_errors=True)
-    shutil.copytree(cached, folder)
-    return folder
+    cache_name = f"two-camera-{_cache_key(config)}-{orbit_deg:g}-{clock_offset_s:g}-{name}" if use_cache else None
+    return write_cached_episode(folder, cache_name, lambda target: _write(target, config, orbit_deg, clock_offset_s, name),
+                                "two-camera")

@@ -38,6 +38,7 @@ import shutil
 import tempfile
 from dataclasses import replace
 from pathlib import Path
+from typing import Callable
 
 from ved_data.synth.conditions import Conditions
 from ved_data.synth.episode import SynthEpisodeConfig, render_episode
@@ -91,29 +92,24 @@ def _cache_root() -> Path | None:
     return Path(value) if value else None
 
 
-def write_static_camera_episode(folder: Path, config: SynthEpisodeConfig | None = None,
-                                use_cache: bool = True) -> Path:
-    """Write the static-camera episode (default: `static_camera_config()`) into `folder` in the
-    raw capture format with its full ground truth (pixels.npz included); returns `folder`.
-
-    The first call renders (~10-15 s at 320x240 on a loaded 2-core machine) and stores the result
-    in the cache; later calls copy it.
-    """
-    config = config or static_camera_config()
+def write_cached_episode(folder: Path, cache_name: str | None, write: Callable[[Path], None], what: str) -> Path:
+    """Write an episode into `folder` (new) with `write(folder)`, through the render cache: the
+    first call for `cache_name` renders into the cache (staged, then renamed: a reader sees all or
+    nothing), later calls copy it. `cache_name` None, or the cache switched off, writes directly."""
     folder = Path(folder)
     if folder.exists():
         raise FileExistsError(f"{folder}: already exists; the episode is written into a new folder")
-    root = _cache_root() if use_cache else None
+    root = _cache_root() if cache_name is not None else None
     if root is None:
-        write_episode(render_episode(config), folder, pixel_truth=True)
+        write(folder)
         return folder
-    cached = root / _cache_key(config)
+    cached = root / cache_name
     if not cached.is_dir():
-        logger.info("rendering the static-camera episode into the cache %s", cached)
+        logger.info("rendering the %s episode into the cache %s", what, cached)
         root.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(dir=root, prefix=".tmp-"))
         try:
-            write_episode(render_episode(config), staging / "episode", pixel_truth=True)
+            write(staging / "episode")
             try:
                 os.rename(staging / "episode", cached)  # atomic: a reader sees all or nothing
             except OSError:
@@ -123,3 +119,17 @@ def write_static_camera_episode(folder: Path, config: SynthEpisodeConfig | None 
             shutil.rmtree(staging, ignore_errors=True)
     shutil.copytree(cached, folder)
     return folder
+
+
+def write_static_camera_episode(folder: Path, config: SynthEpisodeConfig | None = None,
+                                use_cache: bool = True) -> Path:
+    """Write the static-camera episode (default: `static_camera_config()`) into `folder` in the
+    raw capture format with its full ground truth (pixels.npz included); returns `folder`.
+
+    The first call renders (~10-15 s at 320x240 on a loaded 2-core machine) and stores the result
+    in the cache; later calls copy it.
+    """
+    config = config or static_camera_config()
+    return write_cached_episode(folder, _cache_key(config) if use_cache else None,
+                                lambda target: write_episode(render_episode(config), target, pixel_truth=True),
+                                "static-camera")
